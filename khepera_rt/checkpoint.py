@@ -12,7 +12,10 @@ run's counters) in a small envelope::
     52      n     body: msgspec MessagePack of the WeightsSnapshot
 
 Nothing a file contains is executed: the body is decoded by msgspec into typed Structs (no
-pickle), and every number that indexes something is range-checked before a learner sees it.
+pickle), every number that indexes something is range-checked before a learner sees it, and
+every counter, weight and trace value is bounded by what a run can produce (:data:`MAX_STEP`,
+:data:`MAX_ABS_REWARD`).  The same :func:`validate_snapshot` guards every way in: writing,
+loading from disk, the checkpoint service's store and replies over zenoh.
 A file that fails any check raises :class:`CheckpointError` naming the path and the reason, and
 :func:`load_latest` falls back to the previous good file.
 
@@ -32,6 +35,7 @@ import contextlib
 import datetime as _dt
 import hashlib
 import json
+import logging
 import math
 import os
 import re
@@ -50,6 +54,8 @@ from khepera_rt.messages import LearnerState, WeightsSnapshot
 if TYPE_CHECKING:
     import zenoh
 
+log = logging.getLogger(__name__)
+
 MAGIC = b"KHEPCKPT"
 FORMAT_VERSION = 1
 """Version of the envelope; the body's own version is ``WeightsSnapshot.schema_version``."""
@@ -58,6 +64,28 @@ _HEADER = struct.Struct(">8sHHQ32s")
 HEADER_SIZE = _HEADER.size
 MAX_BODY = 1 << 30
 """Refuse bodies over 1 GiB: a corrupted length field must not make us allocate wildly."""
+
+MAX_STEP = 10**9 - 1
+"""Most ticks a checkpoint may count.  A run makes fewer than 10^9: that is 3.2 years of ticks
+at the paper's 0.1 s, or about two days of ``serve --fast`` without a stop.  A larger step is
+forged or corrupt (and its file name would not sort: names carry 12 digits of step)."""
+MAX_ABS_REWARD = 1e6
+"""Largest magnitude of a reward or of the initial weight w0 (the paper's are 200, -5, -4 and
+50; ``serve`` refuses a config beyond it).  The weight and reward bounds derive from it:
+
+* ``|total_reward| <= MAX_ABS_REWARD * step`` (one reward a tick);
+* ``|w(s,a)| <= |w0| + MAX_ABS_REWARD * E * step``: weights start at w0 (a parted state at its
+  parent's), and each tick credits one reward times the trace, whose true value never exceeds
+  ``E`` = 1 for a replacing trace, ``1/(1-decay)`` for an accumulating one that decays every
+  step, and the learner's step count for one that decays only on a rule change;
+* the true trace lies in ``0..E``.
+
+Counters: ``goals``, ``collisions`` and ``link_faults`` grow by at most one a tick, so are at
+most ``step``; the learner's step (not counted on goal ticks) and each state's visits (at most
+one entry a learner step) at most ``step``; ``missed_ticks`` (periods no tick ran in, e.g.
+while the port was gone) at most ``MAX_STEP``.  See :func:`validate_snapshot`."""
+_SLACK = 1.0 + 1e-6
+"""Relative tolerance on the float bounds: rounding in the sums must not reject a real run."""
 
 INTERVAL_LEVELS = (3, 3, 3, 3, 2)
 """Levels of each interval value y(i) of the paper's Table 1 (4 proximity groups, 1 light)."""
@@ -180,16 +208,32 @@ def validate_snapshot(snapshot: WeightsSnapshot, path: str = "<snapshot>") -> No
 
     if not _ROBOT_ID.match(snapshot.robot_id):
         raise bad(f"robot_id {snapshot.robot_id!r} is not [A-Za-z0-9_-]+")
-    if snapshot.step < 0:
-        raise bad(f"step {snapshot.step} is negative")
+    step = snapshot.step
+    if step < 0:
+        raise bad(f"step {step} is negative")
+    if step > MAX_STEP:
+        raise bad(f"step {step} exceeds {MAX_STEP}, more ticks than a run makes")
     for name in ("time", "total_reward", "clock_time"):
         value = getattr(snapshot, name)
         if not _finite(value):
             raise bad(f"{name} is {value}, not a finite number")
+    if abs(snapshot.total_reward) > MAX_ABS_REWARD * step * _SLACK:
+        raise bad(
+            f"total_reward {snapshot.total_reward:g} exceeds {MAX_ABS_REWARD:g} a tick over "
+            f"{step} ticks"
+        )
     # getattr: fields added in later schema versions read as their defaults from older files.
-    for name in ("goals", "collisions", "missed_ticks", "link_faults"):
-        if getattr(snapshot, name, 0) < 0:
-            raise bad(f"{name} {getattr(snapshot, name)} is negative")
+    for name, most, what in (
+        ("goals", step, "step"),
+        ("collisions", step, "step"),
+        ("link_faults", step, "step"),
+        ("missed_ticks", MAX_STEP, "MAX_STEP"),
+    ):
+        value = getattr(snapshot, name, 0)
+        if value < 0:
+            raise bad(f"{name} {value} is negative")
+        if value > most:
+            raise bad(f"{name} {value} exceeds {what} {most} (at most one a tick)")
     last_action = getattr(snapshot, "last_action", -1)
     if not -1 <= last_action < snapshot.learner.n_actions:
         raise bad(f"last_action {last_action} not in -1..{snapshot.learner.n_actions - 1}")
@@ -205,6 +249,53 @@ def validate_snapshot(snapshot: WeightsSnapshot, path: str = "<snapshot>") -> No
     except ValueError as exc:
         raise bad(f"learner: {exc}") from None
     _check_restores(snapshot.learner, bad)
+    try:
+        check_learner_bounds(snapshot.learner, step)
+    except ValueError as exc:
+        raise bad(f"learner: {exc}") from None
+
+
+def check_learner_bounds(state: LearnerState, ticks: int) -> None:
+    """Check the learner's counters, weights and trace against what ``ticks`` ticks can make
+    (the bounds are derived in :data:`MAX_ABS_REWARD`); raises ``ValueError`` naming the first
+    field and value out of bounds.  ``state`` must already restore (its params convert)."""
+    from khepera_rt.config import LearnerConfig  # the params with their defaults, as restored
+
+    config = msgspec.convert(state.params, LearnerConfig)
+    if state.step > ticks:
+        raise ValueError(f"step {state.step} exceeds the run's {ticks} ticks")
+    for i, v in enumerate(state.visits):
+        if v > state.step:
+            raise ValueError(f"visits[{i}] = {v} exceeds the learner's {state.step} steps")
+    episodes = state.extra.get("episodes", 0)
+    if isinstance(episodes, int | float) and not 0 <= episodes <= ticks:
+        raise ValueError(f"extra['episodes'] = {episodes} not in 0..{ticks} (ticks)")
+    if not abs(config.w0) <= MAX_ABS_REWARD:
+        raise ValueError(f"params.w0 {config.w0:g} exceeds {MAX_ABS_REWARD:g} in magnitude")
+    if config.trace == "replacing":
+        trace_max = 1.0
+    elif config.decay_on == "every_step":
+        trace_max = 1.0 / (1.0 - config.decay)
+    else:
+        trace_max = float(max(1, state.step))
+    trace_max *= _SLACK
+    weight_max = (abs(config.w0) + MAX_ABS_REWARD * trace_max * ticks) * _SLACK
+    for i, row in enumerate(state.weights):
+        for j, w in enumerate(row):
+            if abs(w) > weight_max:
+                raise ValueError(
+                    f"weights[{i}][{j}] = {w:g} exceeds {weight_max:g} in magnitude "
+                    f"(|w0| + {MAX_ABS_REWARD:g} x trace {trace_max:g} x {ticks} ticks)"
+                )
+    scale = state.extra.get("trace_scale", 1.0)
+    if not isinstance(scale, int | float) or not 0 < scale <= 1:
+        raise ValueError(f"extra['trace_scale'] = {scale!r} not in (0, 1]")
+    for i, row in enumerate(state.trace):
+        for j, e in enumerate(row):
+            if not 0 <= e * scale <= trace_max:
+                raise ValueError(
+                    f"trace[{i}][{j}] = {e:g} (x scale {scale:g}) not in 0..{trace_max:g}"
+                )
 
 
 def _check_restores(state: LearnerState, bad: Callable[[str], CheckpointError]) -> None:
@@ -633,31 +724,73 @@ def query_latest(session: zenoh.Session, robot_id: str, timeout: float = 10.0) -
     Waits (within ``timeout`` seconds) for a checkpoint service to be reachable first, so a
     runtime and a service started together find each other.  The service replies with the
     checkpoint file's bytes (checksummed envelope and all), so what crosses the network is
-    checked exactly like a file.  Raises :class:`CheckpointError` when no service answers in
-    time, the service has no good checkpoint of this robot, or the reply is bad.
+    checked exactly like a file.
+
+    Anyone on the bus can declare this queryable, so no reply is taken on trust: the query goes
+    to every queryable on the key (``QueryTarget.ALL``: a rogue one claiming to be complete
+    must not be the only one asked), every reply within ``timeout`` is kept
+    (``ConsolidationMode.NONE``: zenoh's default keeps one reply a key, whichever came last),
+    a reply that fails :func:`decode_checkpoint` or holds another robot's checkpoint is refused
+    and logged with its replier and the reason, and the valid reply with the highest step wins.
+    Which replier may answer at all (the checkpoint service's identity) is for the zenoh
+    configuration's access control, not checked here.  Raises :class:`CheckpointError` when
+    no service answers in time, the services have no good checkpoint of this robot, or every
+    reply is refused (naming each reason).
     """
     import time
+
+    import zenoh
 
     if not _ROBOT_ID.match(robot_id):
         raise ValueError(f"robot id {robot_id!r} is not [A-Za-z0-9_-]+")
     key = latest_key(robot_id)
     where = f"zenoh:{key}"
     deadline = time.monotonic() + timeout
-    querier = session.declare_querier(key, timeout=timeout)
+    querier = session.declare_querier(
+        key,
+        target=zenoh.QueryTarget.ALL,
+        consolidation=zenoh.ConsolidationMode.NONE,
+        timeout=timeout,
+    )
+    best: WeightsSnapshot | None = None
+    errors: list[str] = []
+    refused: list[str] = []
     try:
         while not _matching(querier) and time.monotonic() < deadline:
             time.sleep(0.05)
-        errors: list[str] = []
-        for reply in querier.get():
+        for n, reply in enumerate(querier.get(), 1):
+            who = f"reply {n} from {_replier(reply)}"
             if reply.ok is not None:
-                return decode_checkpoint(reply.ok.payload.to_bytes(), where)
-            if reply.err is not None:
+                try:
+                    snapshot = decode_checkpoint(reply.ok.payload.to_bytes(), f"{where} {who}")
+                    if snapshot.robot_id != robot_id:
+                        raise CheckpointError(
+                            f"{where} {who}",
+                            f"is a checkpoint of robot {snapshot.robot_id!r}, not {robot_id!r}",
+                        )
+                except CheckpointError as exc:
+                    log.warning("%s refused: %s", exc.path, exc.reason)
+                    refused.append(f"{who}: {exc.reason}")
+                    continue
+                if best is None or snapshot.step > best.step:
+                    best = snapshot
+            elif reply.err is not None:
                 errors.append(reply.err.payload.to_bytes().decode("utf-8", "replace"))
     finally:
         querier.undeclare()
+    if best is not None:
+        return best
+    if refused:
+        errors.append(f"all {len(refused)} checkpoint replies refused: " + "; ".join(refused))
     if errors:
         raise CheckpointError(where, "; ".join(errors))
     raise CheckpointError(where, f"no checkpoint service answered within {timeout:g} s")
+
+
+def _replier(reply: zenoh.Reply) -> str:
+    """The zenoh id of who sent ``reply`` (``replier_id`` is unstable API: may be missing)."""
+    zid = getattr(getattr(reply, "replier_id", None), "zid", None)
+    return str(zid) if zid is not None else "an unknown replier"
 
 
 def _matching(querier: zenoh.Querier) -> bool:
@@ -675,9 +808,12 @@ async def query_latest_async(
 __all__ = [
     "FORMAT_VERSION",
     "MAGIC",
+    "MAX_ABS_REWARD",
+    "MAX_STEP",
     "CheckpointError",
     "NoCheckpointError",
     "ScanEntry",
+    "check_learner_bounds",
     "decode_checkpoint",
     "encode_checkpoint",
     "latest_key",

@@ -53,7 +53,8 @@ def make_learner_state(step: int = 100, n_parted: int = 2, seed: int = 0) -> Lea
         n_base_states=N_BASE,
         weights=weights,
         trace=trace,
-        visits=[int(v) for v in rng.integers(0, 100, size=n_states)],
+        # at most one visit a step (checkpoint bounds); min() keeps the RNG stream unchanged
+        visits=[min(int(v), step) for v in rng.integers(0, 100, size=n_states)],
         parent=parent,
         patterns=patterns,
         transitions=transitions,

@@ -5,7 +5,9 @@ snapshot it keeps as a crash-safe checkpoint file in ``--dir`` (see :mod:`kheper
 keeping the ``--keep`` newest per robot, and answers the zenoh query
 ``khepera/<id>/checkpoint/latest`` with the newest good checkpoint on disk, so a runtime on
 another host can ``serve --resume zenoh``.  It reads only published messages: a snapshot that
-fails validation is logged and not stored.
+fails validation (:func:`khepera_rt.checkpoint.validate_snapshot`: shapes, and every counter
+and weight within what a run can produce), or whose robot id is not the one in the key it
+arrived on, is logged and not stored.
 
 ``khepera-rt checkpoint --verify DIR`` checks a folder instead (after a crash, say): it prints
 every file as good or rejected with the reason, and the checkpoint each robot would resume from.
@@ -133,7 +135,7 @@ class CheckpointService:
         self.keep = keep
         self.every = every
         self.robot_id = robot_id
-        self._inbox: queue.Queue[bytes] = queue.Queue(maxsize=64)
+        self._inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=64)  # (key, payload)
         self._last_stored: dict[str, tuple[int, str]] = {}  # robot -> (step, run_id)
         self._lock = threading.Lock()  # one writer or reader of the folder at a time
 
@@ -151,33 +153,48 @@ class CheckpointService:
         try:
             while not stop.is_set():
                 try:
-                    payload = self._inbox.get(timeout=0.2)
+                    key, payload = self._inbox.get(timeout=0.2)
                 except queue.Empty:
                     continue
-                self.store(payload)
+                self.store(payload, key)
         finally:
             # Drain what already arrived: a snapshot received is a snapshot kept.
             while True:
                 try:
-                    self.store(self._inbox.get_nowait())
+                    key, payload = self._inbox.get_nowait()
                 except queue.Empty:
                     break
+                self.store(payload, key)
             qbl.undeclare()
             sub.undeclare()
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         data = sample.payload.to_bytes()
         try:
-            self._inbox.put(data, timeout=5.0)
+            self._inbox.put((str(sample.key_expr), data), timeout=5.0)
         except queue.Full:
             log.error("%s: writer is behind, snapshot dropped", sample.key_expr)
 
-    def store(self, payload: bytes) -> Path | None:
-        """Validate and write one published snapshot; returns the file, or None if not kept."""
+    def store(self, payload: bytes, key: str) -> Path | None:
+        """Validate and write one snapshot published on ``key``; returns the file, or None if
+        not kept.
+
+        The robot is the one the key names: a payload claiming another robot is refused, or
+        anyone allowed to publish on one robot's key could overwrite another's checkpoints."""
         try:
             snap = messages.decode_as(payload, messages.WeightsSnapshot)
         except msgspec.DecodeError as exc:
-            log.error("ignored a weights message that does not decode: %s", exc)
+            log.error("%s: ignored a weights message that does not decode: %s", key, exc)
+            return None
+        keyed = _robot_of_key(key)
+        if snap.robot_id != keyed:
+            log.error(
+                "%s: refused a snapshot of robot %r (step %d): not the robot %r of its key",
+                key,
+                snap.robot_id,
+                snap.step,
+                keyed,
+            )
             return None
         if self.robot_id is not None and snap.robot_id != self.robot_id:
             return None
@@ -191,7 +208,7 @@ class CheckpointService:
             with self._lock:
                 path = ck.write_checkpoint(self.directory, snap, keep=self.keep)
         except ck.CheckpointError as exc:
-            log.error("%s step %d not stored: %s", snap.robot_id, snap.step, exc.reason)
+            log.error("%s: %s step %d not stored: %s", key, snap.robot_id, snap.step, exc.reason)
             return None
         except OSError as exc:
             log.error("%s step %d not stored: %s", snap.robot_id, snap.step, exc)
@@ -246,6 +263,14 @@ class CheckpointService:
                 log.warning("rejected: %s", entry.error)
         for robot, (step, path) in _newest_good(entries).items():
             log.info("%s: newest good checkpoint step %d (%s)", robot, step, path.name)
+
+
+def _robot_of_key(key: str) -> str | None:
+    """The robot id of a ``khepera/<id>/weights`` key (None for any other key)."""
+    parts = key.split("/")
+    if len(parts) == 3 and (parts[0], parts[2]) == (messages.KEY_PREFIX, "weights"):
+        return parts[1]
+    return None
 
 
 def _newest_good(entries: list[ck.ScanEntry]) -> dict[str, tuple[int, Path]]:
