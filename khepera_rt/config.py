@@ -113,6 +113,22 @@ class LearnerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
             "in one state for many 0.1 s ticks counts as one step of the rule sequence)."
         ),
     ] = "every_step"
+    trace_cut: Annotated[
+        Literal["goal", "reward"],
+        _doc(
+            "Where an episode of Profit Sharing ends and the trace is cleared: at a goal only "
+            "('goal', with reset_trace_on_goal), or at every non-zero reward, goal or penalty "
+            "('reward', as classic Profit Sharing ends an episode at each reward)."
+        ),
+    ] = "goal"
+    novelty_check: Annotated[
+        bool,
+        _doc(
+            "Not in the paper: refuse a partition whose history D lies within p of a pattern "
+            "already parted off the same base state (two parted states never share a "
+            "neighbourhood).  Off by default: the paper's control is N and Eq. 3 alone."
+        ),
+    ] = False
 
 
 class ActionConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -158,8 +174,9 @@ class RewardConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
         ),
     ] = 100
     goal_light_sensors: Annotated[
-        tuple[int, ...], _doc("Light sensor indices whose mean decides the goal.")
-    ] = (2, 3)
+        tuple[int, ...],
+        _doc("Light sensor indices whose readings decide the goal (goal_light_combine)."),
+    ] = (0, 1, 2, 3, 4, 5, 6, 7)
     obstacle_proximity_min: Annotated[
         int,
         _doc(
@@ -177,6 +194,44 @@ class RewardConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
             ge=1,
         ),
     ] = 8
+    obstacle_rule: Annotated[
+        Literal["onset", "tick", "access_or_crush"],
+        _doc(
+            "Reading of the paper's 'access or crush to the obstacle': 'onset' gives the "
+            "obstacle penalty once per contact (on the tick a proximity reading first reaches "
+            "obstacle_proximity_min), 'tick' on every tick in contact, 'access_or_crush' at the "
+            "onset and on every tick whose action drives further into the contact (forward "
+            "with a front sensor 1-4, backward with a rear sensor 6-7 at the contact level)."
+        ),
+    ] = "onset"
+    obstacle_clear_below: Annotated[
+        int,
+        _doc(
+            "With obstacle_rule = 'onset': a contact ends when every proximity reading is "
+            "below this, and only then can the next one be penalised (400 is Table 1's 'nothing "
+            "near' interval edge; 100, the default, is about 80 mm from white paper: the robot "
+            "must get well clear), proximity units 0..1023.  Calibrated on Random Search's total "
+            "(docs/results/calibration).",
+            ge=0,
+            le=1023,
+        ),
+    ] = 100
+    turn_rule: Annotated[
+        Literal["same_direction", "either"],
+        _doc(
+            "Reading of the paper's 'keep turning at the same place': a run is consecutive "
+            "turns in one direction ('same_direction': right after left starts a new run) or "
+            "consecutive turns in either direction ('either')."
+        ),
+    ] = "same_direction"
+    goal_light_combine: Annotated[
+        Literal["mean", "min"],
+        _doc(
+            "How the goal_light_sensors' readings are combined before the goal_light_max test: "
+            "'mean' (the front pair must face the lamp) or 'min' (the brightest sensor: the "
+            "robot is near the lamp whatever its heading)."
+        ),
+    ] = "min"
 
 
 class SerialConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

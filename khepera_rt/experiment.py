@@ -192,9 +192,13 @@ class RunResult:
     parted_states: int
     missed_ticks: int
     link_faults: int
+    obstacle_penalties: int = 0
+    """Ticks whose reward was the obstacle penalty."""
+    turn_penalties: int = 0
+    """Ticks whose reward was the turning penalty."""
     at: list[dict[str, float]] = field(default_factory=list)
     """Counters at each ``every`` steps and at the last step: step, total_reward, goals,
-    collisions, states, parted_states."""
+    collisions, obstacle_penalties, turn_penalties, states, parted_states."""
     curve: list[float] = field(default_factory=list)
     """Total reward at steps curve_every, 2*curve_every, ..."""
     trajectory: list[list[float]] | None = None
@@ -212,12 +216,6 @@ def run_seed(seed: int, index: int) -> int:
 def run_one(spec: RunSpec) -> RunResult:
     """Run one method for ``spec.steps`` ticks through ``build_fast_loop`` (a worker process)."""
     return asyncio.run(_run(spec))
-
-
-def states_used(agent: Any) -> int:
-    """Base states entered at least once plus parted states."""
-    visits = agent.visits
-    return int((visits[: agent.n_base_states] > 0).sum()) + int(agent.n_parted)
 
 
 async def _run(spec: RunSpec) -> RunResult:
@@ -254,7 +252,9 @@ async def _run(spec: RunSpec) -> RunResult:
                     "total_reward": loop.total_reward,
                     "goals": loop.goals,
                     "collisions": loop.collisions,
-                    "states": states_used(agent),
+                    "obstacle_penalties": loop.obstacle_penalties,
+                    "turn_penalties": loop.turn_penalties,
+                    "states": loop.states_entered(),
                     "parted_states": agent.n_parted,
                 }
             )
@@ -281,11 +281,13 @@ async def _run(spec: RunSpec) -> RunResult:
         total_reward=loop.total_reward,
         goals=loop.goals,
         collisions=loop.collisions,
-        states=states_used(agent),
+        states=loop.states_entered(),
         states_total=agent.n_states,
         parted_states=agent.n_parted,
         missed_ticks=loop.missed_ticks,
         link_faults=loop.link_faults,
+        obstacle_penalties=loop.obstacle_penalties,
+        turn_penalties=loop.turn_penalties,
         at=at,
         curve=curve,
         trajectory=trajectory,
@@ -471,6 +473,48 @@ def results_markdown(
             f"95 % CI {_ci(d)} (n = {d.n}; {verdict}); the paper's difference is "
             f"{PAPER_TABLE3['partition'] - PAPER_TABLE3['profit_sharing']:.0f}.",
         ]
+    rcfg = spec.config.reward
+    lines += [
+        "",
+        f"## Total reward by case (reward readings: obstacle per {rcfg.obstacle_rule}, "
+        f"turning runs in {rcfg.turn_rule.replace('_', ' ')})",
+        "",
+        "Mean a run: the count of ticks that earned each case of R, and what it adds up to.",
+        "",
+        "| method | goals | goal reward | obstacle penalties | obstacle reward "
+        "| turning penalties | turning reward | contact ticks |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for method in spec.methods:
+        runs = groups.get(method, [])
+        g = Summary.of([r.goals for r in runs]).mean
+        o = Summary.of([r.obstacle_penalties for r in runs]).mean
+        t = Summary.of([r.turn_penalties for r in runs]).mean
+        c = Summary.of([r.collisions for r in runs]).mean
+        lines.append(
+            f"| {METHOD_LABELS.get(method, method)} | {_fmt(g, 2)} | {_fmt(g * rcfg.goal_reward)} "
+            f"| {_fmt(o)} | {_fmt(o * rcfg.obstacle_penalty)} | {_fmt(t)} "
+            f"| {_fmt(t * rcfg.turn_penalty)} | {_fmt(c)} |"
+        )
+    blocks = _checkpoints(steps)
+    lines += [
+        "",
+        "## Goals per block of steps (mean a run [95 % CI])",
+        "",
+        "| method | " + " | ".join(
+            f"{a}-{b}" for a, b in zip([0, *blocks[:-1]], blocks, strict=True)
+        ) + " |",
+        "|---|" + "---:|" * len(blocks),
+    ]
+    for method in spec.methods:
+        runs = groups.get(method, [])
+        cells = []
+        prev = [0.0] * len(runs)
+        for c in blocks:
+            now = _at(runs, c, "goals")
+            cells.append(_fmt(Summary.of([b - a for a, b in zip(prev, now, strict=True)]).mean, 2))
+            prev = now
+        lines.append(f"| {METHOD_LABELS.get(method, method)} | " + " | ".join(cells) + " |")
     lines += [
         "",
         "## Table 4: number of parted states (On-line PS with partition)",

@@ -337,6 +337,14 @@ class ControlLoop:
         self.reopens = 0
         self.readings_lost = 0
         """Ticks whose readings did not arrive (the learner did not see them)."""
+        self.obstacle_penalties = 0
+        """Ticks whose reward was the obstacle penalty (this process)."""
+        self.turn_penalties = 0
+        """Ticks whose reward was the turning penalty (this process)."""
+        self.episode_steps = 0
+        """Ticks since the current episode began (this process)."""
+        self.last_episode_steps: int | None = None
+        """Ticks of the last episode that ended in a goal (None before the first, here)."""
         # link and tick state
         self.link_ok = True
         self.motors_stopped_for_fault = False
@@ -428,6 +436,7 @@ class ControlLoop:
                 if late > self._lateness_max:
                     self._lateness_max = late
                 self._deadline = deadline
+                self.episode_steps += 1
                 reanchor = await self._tick(now, late)
                 self.steps += 1
                 done += 1
@@ -476,6 +485,11 @@ class ControlLoop:
         reward = float(outcome.reward)
         self.total_reward += reward
         publishing = self.publisher.enabled
+        kind = getattr(outcome, "kind", "")
+        if kind == "obstacle":
+            self.obstacle_penalties += 1
+        elif kind == "turning":
+            self.turn_penalties += 1
         if outcome.collision:
             self.collisions += 1
             if publishing:
@@ -514,6 +528,9 @@ class ControlLoop:
 
     async def _goal(self, readings: Any, reward: float, now: float, late: float) -> bool:
         self.goals += 1
+        # the goal tick ends the episode: counted in it, and the next tick starts a new one
+        self.last_episode_steps = self.episode_steps
+        self.episode_steps = 0
         self.agent.end_episode(reward)
         self.detector.reset()
         self.last_action = None
@@ -655,6 +672,15 @@ class ControlLoop:
             last=self.lateness,
         )
 
+    def states_entered(self) -> int:
+        """States the learner has actually used: base states entered at least once plus
+        parted states (:attr:`agent`'s ``n_states`` is the table's size, entered or not)."""
+        visits = getattr(self.agent, "visits", None)
+        n_base = getattr(self.agent, "n_base_states", None)
+        if visits is None or n_base is None:
+            return int(self.agent.n_states)
+        return int((visits[:n_base] > 0).sum()) + int(self.agent.n_parted)
+
     def summary(self) -> dict[str, Any]:
         """The final summary: what ``serve`` prints and writes with ``--summary``."""
         stats = self.lateness_stats()
@@ -665,7 +691,11 @@ class ControlLoop:
             "goals": self.goals,
             "collisions": self.collisions,
             "states": self.agent.n_states,
+            "states_entered": self.states_entered(),
             "parted_states": self.agent.n_parted,
+            "last_episode_steps": self.last_episode_steps,
+            "obstacle_penalties": self.obstacle_penalties,
+            "turn_penalties": self.turn_penalties,
             "partitions": self.partitions,
             "missed_ticks": self.missed_ticks,
             "link_faults": self.link_faults,

@@ -593,9 +593,11 @@ class _Status:
         link = "ok" if c.link_ok else "DOWN"
         if health is not None and not c.link_ok:
             link += f" ({health.last_error[:40]})"
+        episode = "-" if c.last_episode_steps is None else str(c.last_episode_steps)
         return (
-            f"step {c.steps}  reward {c.total_reward:g}  goals {c.goals}  "
-            f"states {c.agent.n_states} ({c.agent.n_parted} parted)  "
+            f"step {c.steps}  reward {c.total_reward:g}  goals {c.goals} "
+            f"(last episode {episode} steps, this one {c.episode_steps})  "
+            f"states entered {c.states_entered()} ({c.agent.n_parted} parted)  "
             f"late {stats.last * 1e3:.2f} ms (p99 {stats.p99 * 1e3:.2f}, missed {c.missed_ticks})"
             f"  link {link}, {faults} faults"
         )
@@ -619,7 +621,8 @@ class _Status:
         if self.mode == "live":
             self.out.write("\r\x1b[K")
         keys = (
-            "steps", "total_reward", "goals", "collisions", "states", "parted_states",
+            "steps", "total_reward", "goals", "last_episode_steps", "collisions",
+            "obstacle_penalties", "turn_penalties", "states_entered", "parted_states",
             "missed_ticks", "link_faults", "motors_stopped",
         )  # fmt: skip
         text = ", ".join(f"{k.replace('_', ' ')} {summary[k]}" for k in keys)

@@ -39,6 +39,7 @@ over into the new episode.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Final
 
@@ -60,7 +61,26 @@ class Outcome:
     reward: float
     goal: bool
     collision: bool
+    """In contact this tick (a proximity reading at or above the obstacle threshold)."""
     turning: bool
+    """This turn makes the run of turns longer than ``turn_run_length``."""
+    kind: str = ""
+    """Which case of R gave :attr:`reward`: "goal", "obstacle", "turning", or "" for 0."""
+
+
+FRONT_SENSORS: Final = (1, 2, 3, 4)
+"""Proximity sensors that face the way 'forward' drives (45, 10, -10, -45 degrees)."""
+REAR_SENSORS: Final = (6, 7)
+"""Proximity sensors that face the way 'backward' drives."""
+
+
+def _drives_into(proximity: Sequence[int], action: int | None, level: int) -> bool:
+    """Whether ``action`` pushes towards a sensor that reads ``level`` or more."""
+    if action == 0:
+        return any(proximity[i] >= level for i in FRONT_SENSORS)
+    if action == 1:
+        return any(proximity[i] >= level for i in REAR_SENSORS)
+    return False
 
 
 class RewardDetector:
@@ -74,12 +94,25 @@ class RewardDetector:
                 raise ValueError(
                     f"reward.goal_light_sensors: index {i} is outside 0..{N_SENSORS - 1}"
                 )
+        if config.obstacle_clear_below > config.obstacle_proximity_min:
+            raise ValueError(
+                f"reward.obstacle_clear_below: {config.obstacle_clear_below} is above "
+                f"reward.obstacle_proximity_min {config.obstacle_proximity_min}: a contact "
+                "could end while it still holds"
+            )
         self.config = config
+        self._goal_sensors = tuple(config.goal_light_sensors)
+        self._goal_min = config.goal_light_combine == "min"
+        self._onset = config.obstacle_rule in ("onset", "access_or_crush")
+        self._crush = config.obstacle_rule == "access_or_crush"
+        self._same_direction = config.turn_rule == "same_direction"
         self._turn_run = 0
+        self._turn_action = -1
+        self._in_contact = False
 
     @property
     def turn_run(self) -> int:
-        """Consecutive turn actions so far."""
+        """Consecutive turn actions so far (in one direction with the same_direction rule)."""
         return self._turn_run
 
     def assess(self, readings: Readings, last_action: int | None) -> Outcome:
@@ -88,36 +121,88 @@ class RewardDetector:
             raise ValueError(f"last_action: {last_action} is not an action index 0..3")
         cfg = self.config
         if last_action in TURN_ACTIONS:
-            self._turn_run += 1
+            if self._same_direction and last_action != self._turn_action:
+                self._turn_run = 1
+            else:
+                self._turn_run += 1
+            self._turn_action = last_action
         else:
             self._turn_run = 0
-        light = [readings.light[i] for i in cfg.goal_light_sensors]
-        goal = sum(light) / len(light) <= cfg.goal_light_max
+            self._turn_action = -1
+        light = [readings.light[i] for i in self._goal_sensors]
+        bright = min(light) if self._goal_min else sum(light) / len(light)
+        goal = bright <= cfg.goal_light_max
         collision = max(readings.proximity) >= cfg.obstacle_proximity_min
+        # "access or crush to the obstacle": with the onset reading one penalty per contact,
+        # on the tick it begins; the contact lasts until every reading is below
+        # obstacle_clear_below (the robot got clear), so a robot jittering at the threshold
+        # is not penalised again and again for one approach.  With the tick reading one
+        # penalty per tick in contact.
+        if self._onset:
+            obstacle = collision and not self._in_contact
+            if self._crush and collision and not obstacle:
+                # "crush": the action drove the robot further into what it touches
+                obstacle = _drives_into(readings.proximity, last_action, cfg.obstacle_proximity_min)
+            if collision:
+                self._in_contact = True
+            elif max(readings.proximity) < cfg.obstacle_clear_below:
+                self._in_contact = False
+        else:
+            obstacle = collision
+            self._in_contact = collision
         turning = self._turn_run > cfg.turn_run_length
         if goal:
-            reward = cfg.goal_reward
-        elif collision:
-            reward = cfg.obstacle_penalty
+            reward, kind = cfg.goal_reward, "goal"
+        elif obstacle:
+            reward, kind = cfg.obstacle_penalty, "obstacle"
         elif turning:
-            reward = cfg.turn_penalty
+            reward, kind = cfg.turn_penalty, "turning"
         else:
-            reward = 0.0
-        return Outcome(reward=float(reward), goal=goal, collision=collision, turning=turning)
+            reward, kind = 0.0, ""
+        return Outcome(
+            reward=float(reward), goal=goal, collision=collision, turning=turning, kind=kind
+        )
 
     def reset(self) -> None:
-        """Start a new episode (after a goal): forget the run of turns."""
+        """Start a new episode (after a goal): forget the run of turns and the contact."""
         self._turn_run = 0
+        self._turn_action = -1
+        self._in_contact = False
 
     def get_state(self) -> dict[str, Any]:
         """JSON-able state for a checkpoint."""
-        return {"turn_run": self._turn_run}
+        return {
+            "turn_run": self._turn_run,
+            "turn_action": self._turn_action,
+            "in_contact": self._in_contact,
+        }
 
     def set_state(self, state: dict[str, Any]) -> None:
-        """Restore :meth:`get_state`'s output; refuses anything else by name."""
-        if not isinstance(state, dict) or set(state) != {"turn_run"}:
-            raise ValueError(f"reward detector state: expected {{'turn_run': int}}, got {state!r}")
+        """Restore :meth:`get_state`'s output; refuses anything else by name.
+
+        A state written before the two readings existed (only ``turn_run``) is accepted: the
+        turn direction is then unknown (-1) and the robot taken as not in contact.
+        """
+        expected = "{'turn_run': int, 'turn_action': -1..3, 'in_contact': bool}"
+        if not isinstance(state, dict) or "turn_run" not in state or not set(state) <= {
+            "turn_run", "turn_action", "in_contact"
+        }:
+            raise ValueError(f"reward detector state: expected {expected}, got {state!r}")
         run = state["turn_run"]
         if not isinstance(run, int) or isinstance(run, bool) or run < 0:
             raise ValueError(f"reward detector state: turn_run must be an int >= 0, got {run!r}")
+        action = state.get("turn_action", -1)
+        if (
+            not isinstance(action, int)
+            or isinstance(action, bool)
+            or (action != -1 and action not in TURN_ACTIONS)
+        ):
+            raise ValueError(
+                f"reward detector state: turn_action must be -1 or a turn action, got {action!r}"
+            )
+        contact = state.get("in_contact", False)
+        if not isinstance(contact, bool):
+            raise ValueError(f"reward detector state: in_contact must be a bool, got {contact!r}")
         self._turn_run = run
+        self._turn_action = action
+        self._in_contact = contact

@@ -91,6 +91,29 @@ def test_end_episode_credits_resets_trace_and_makes_no_transition():
     assert agent.episodes == 1
 
 
+def test_trace_cut_at_goal_keeps_the_trace_over_a_penalty():
+    agent = make_agent(LearnerConfig(method="profit_sharing"), np.random.default_rng(5))
+    agent.step(*QUIET, 0.0)
+    before = agent.trace.sum()
+    agent.step(*QUIET, -5.0)  # a penalty does not end the episode: the trace only decays
+    assert agent.trace.sum() >= 0.9 * before
+
+
+def test_trace_cut_at_reward_credits_a_penalty_to_the_rules_since_the_last_reward():
+    agent = make_agent(
+        LearnerConfig(method="profit_sharing", trace_cut="reward"), np.random.default_rng(5)
+    )
+    agent.step(*QUIET, 0.0)
+    agent.step(*QUIET, -5.0)  # ends an episode: the trace holds only the rule chosen now
+    before = np.array(agent.weights)
+    marked = agent.trace > 0
+    assert marked.sum() == 1
+    agent.step(*QUIET, -4.0)
+    delta = np.array(agent.weights) - before
+    assert delta[marked] == pytest.approx([-4.0])
+    assert (delta[~marked] == 0.0).all()
+
+
 def test_trace_kept_over_a_goal_when_configured():
     agent = make_agent(LearnerConfig(reset_trace_on_goal=False), np.random.default_rng(3))
     agent.step(*QUIET, 0.0)

@@ -74,8 +74,17 @@ def test_no_record_without_a_full_history():
     assert part.table == {}
 
 
-def test_a_new_pattern_must_not_resonate_with_an_existing_one():
+def test_without_the_novelty_check_a_pattern_near_an_existing_one_is_parted():
+    # The paper's control is N and Eq. 3 alone: the new history is compared with the
+    # record's, not with the patterns already parted off the base state.
     part = visited(new_partition(), 87, 1000)
+    part.observe(87, 3, 20, H0)
+    assert part.observe(87, 3, 155, shifted(6.0)) == 162
+    assert part.observe(87, 3, 81, shifted(4.0)) == 163
+
+
+def test_a_new_pattern_must_not_resonate_with_an_existing_one():
+    part = visited(new_partition(novelty_check=True), 87, 1000)
     part.observe(87, 3, 20, H0)
     first = part.observe(87, 3, 155, shifted(6.0))
     assert first == 162

@@ -33,6 +33,14 @@ RUN = [
     "learner.vigilance=1",
     "--set",
     "reward.goal_light_max=465",
+    "--set",
+    "reward.obstacle_rule=tick",
+    "--set",
+    "reward.turn_rule=either",
+    "--set",
+    "reward.goal_light_combine=mean",
+    "--set",
+    "reward.goal_light_sensors=[2, 3]",
 ]
 
 

@@ -172,3 +172,24 @@ def test_a_fresh_run_refuses_a_folder_holding_another_run(tmp_path: Path) -> Non
     other = run("--fast", "--no-bus", "--steps", "10", "--checkpoint-dir", str(store),
                 "--robot-id", "other")  # fmt: skip
     assert other.returncode == 0, other.stderr
+
+
+def test_summary_and_status_show_goals_episode_length_and_states_entered(tmp_path: Path) -> None:
+    # A goal threshold so loose that goals come quickly, so episodes end within the run.
+    out = tmp_path / "summary.json"
+    result = run(
+        "--fast", "--steps", "600", "--no-bus", "--seed", "3", "--status", "lines",
+        "--set", "reward.goal_light_max=420", "--summary", str(out),
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(out.read_text())
+    assert summary["goals"] >= 2
+    # the last episode is a real length, at most the run, and at least one tick
+    assert 1 <= summary["last_episode_steps"] <= 600
+    # states entered are the states actually used, not the table's 162
+    assert 1 <= summary["states_entered"] < 162 <= summary["states"]
+    assert summary["obstacle_penalties"] >= 0 and summary["turn_penalties"] >= 0
+    final = result.stdout.strip().splitlines()[-1]
+    assert f"goals {summary['goals']}" in final
+    assert f"last episode steps {summary['last_episode_steps']}" in final
+    assert f"states entered {summary['states_entered']}" in final

@@ -248,7 +248,7 @@ def test_readings_hold_within_a_refresh_period() -> None:
 def test_wheel_noise_moves_differently_per_seed() -> None:
     def end_pose(seed: int) -> tuple[float, float, float]:
         fw = make_firmware("default", seed=seed)
-        fw.robot.place(60, 300, 0.0)  # a free lane above the block
+        fw.robot.place(40, 290, 0.0)  # a free lane above the block
         fw.receive(b"D,8,8\n")
         fw.advance_to(3.0)
         return fw.robot.pose
@@ -256,4 +256,4 @@ def test_wheel_noise_moves_differently_per_seed() -> None:
     p1, p2 = end_pose(1), end_pose(2)
     assert p1 == end_pose(1)
     assert p1 != p2
-    assert p1[0] == pytest.approx(60 + 64 * 3, rel=0.05)  # on average the commanded speed
+    assert p1[0] == pytest.approx(40 + 64 * 3, rel=0.05)  # on average the commanded speed

@@ -11,7 +11,11 @@ from khepera_rt.config import RewardConfig
 from khepera_rt.task import TURN_ACTIONS, Outcome, RewardDetector
 
 FORWARD, BACKWARD, RIGHT, LEFT = 0, 1, 2, 3
-CFG = RewardConfig()
+CFG = RewardConfig(
+    obstacle_rule="tick", turn_rule="either", goal_light_combine="mean", goal_light_sensors=(2, 3)
+)
+"""The other reading of every rule: per tick, turns in either direction, the front pair's mean."""
+DEFAULT = RewardConfig()
 
 
 def readings(*, prox: int = 0, light_front: int = 500, near_sensor: int = 0) -> Readings:
@@ -57,6 +61,75 @@ def test_obstacle_on_any_proximity_sensor_at_or_above_the_threshold(sensor: int)
     assert not near.collision and near.reward == 0.0
 
 
+def test_default_readings_are_the_calibrated_ones() -> None:
+    assert DEFAULT.obstacle_rule == "onset" and DEFAULT.turn_rule == "same_direction"
+    assert DEFAULT.goal_light_combine == "min" and DEFAULT.goal_light_sensors == tuple(range(8))
+
+
+def test_onset_reading_penalises_a_contact_once_until_the_robot_is_clear() -> None:
+    det = RewardDetector(DEFAULT)
+    hit, clear = DEFAULT.obstacle_proximity_min, DEFAULT.obstacle_clear_below
+    outs = [
+        det.assess(readings(prox=p), FORWARD)
+        for p in (0, hit, hit + 5, hit - 50, hit, clear, clear - 1, hit, 1023)
+    ]
+    assert [o.collision for o in outs] == [False, True, True, False, True, False, False, True, True]
+    # jitter at the threshold and a reading not yet below clear_below are the same contact
+    assert [o.reward for o in outs] == [0.0, -5.0, 0.0, 0.0, 0.0, 0.0, 0.0, -5.0, 0.0]
+    assert [o.kind for o in outs] == ["", "obstacle", "", "", "", "", "", "obstacle", ""]
+    det.reset()  # a new episode starts clear
+    assert det.assess(readings(prox=hit), FORWARD).reward == -5.0
+
+
+def test_access_or_crush_reading_also_penalises_driving_into_the_contact() -> None:
+    det = RewardDetector(RewardConfig(obstacle_rule="access_or_crush"))
+    hit = 1000
+    assert det.assess(readings(prox=hit, near_sensor=2), FORWARD).reward == -5.0  # access
+    assert det.assess(readings(prox=hit, near_sensor=2), FORWARD).reward == -5.0  # crush
+    assert det.assess(readings(prox=hit, near_sensor=2), LEFT).reward == 0.0  # turning away
+    assert det.assess(readings(prox=hit, near_sensor=2), BACKWARD).reward == 0.0  # backing off
+    assert det.assess(readings(prox=hit, near_sensor=6), BACKWARD).reward == -5.0  # rear crush
+    assert det.assess(readings(prox=hit, near_sensor=0), FORWARD).reward == 0.0  # side: sliding
+
+
+def test_same_direction_reading_restarts_the_run_when_the_turn_changes_sense() -> None:
+    det = RewardDetector(DEFAULT)
+    n = DEFAULT.turn_run_length
+    alternating = [det.assess(readings(), RIGHT if i % 2 else LEFT) for i in range(3 * n)]
+    assert not any(o.turning for o in alternating) and det.turn_run == 1
+    outs = [det.assess(readings(), LEFT) for _ in range(n + 2)]
+    # the alternation ended with a RIGHT: the first LEFT starts a new run
+    assert [o.turning for o in outs] == [False] * n + [True] * 2
+    assert outs[-1].kind == "turning" and outs[-1].reward == DEFAULT.turn_penalty
+
+
+def test_min_reading_takes_the_brightest_light_sensor_whatever_the_heading() -> None:
+    det = RewardDetector(DEFAULT)
+    for sensor in range(8):
+        light = [500] * 8
+        light[sensor] = DEFAULT.goal_light_max
+        assert det.assess(Readings((0,) * 8, tuple(light)), FORWARD).goal
+        light[sensor] = DEFAULT.goal_light_max + 1
+        assert not det.assess(Readings((0,) * 8, tuple(light)), FORWARD).goal
+
+
+def test_old_detector_state_without_the_readings_still_restores() -> None:
+    det = RewardDetector(DEFAULT)
+    det.set_state({"turn_run": 3})
+    assert det.turn_run == 3 and det.get_state() == {
+        "turn_run": 3, "turn_action": -1, "in_contact": False
+    }
+    with pytest.raises(ValueError, match="turn_action"):
+        det.set_state({"turn_run": 1, "turn_action": FORWARD})
+    with pytest.raises(ValueError, match="in_contact"):
+        det.set_state({"turn_run": 1, "in_contact": 1})
+
+
+def test_clear_level_above_the_contact_level_is_refused() -> None:
+    with pytest.raises(ValueError, match="obstacle_clear_below"):
+        RewardDetector(RewardConfig(obstacle_clear_below=1001, obstacle_proximity_min=1000))
+
+
 def test_turning_in_place_is_penalised_once_the_run_exceeds_its_length() -> None:
     det = RewardDetector(CFG)
     n = CFG.turn_run_length
@@ -99,19 +172,23 @@ def test_reset_starts_a_new_episode() -> None:
     assert not det.assess(readings(), RIGHT).turning
 
 
-def test_state_round_trips_through_json() -> None:
-    det = RewardDetector(CFG)
-    for _ in range(CFG.turn_run_length):
-        det.assess(readings(), LEFT)
-    restored = RewardDetector(CFG)
+@pytest.mark.parametrize("cfg", [CFG, DEFAULT])
+def test_state_round_trips_through_json(cfg: RewardConfig) -> None:
+    det = RewardDetector(cfg)
+    det.assess(readings(prox=1023), FORWARD)
+    for _ in range(cfg.turn_run_length):
+        det.assess(readings(prox=900), LEFT)
+    restored = RewardDetector(cfg)
     restored.set_state(json.loads(json.dumps(det.get_state())))
-    assert restored.assess(readings(), LEFT) == det.assess(readings(), LEFT)
-    assert restored.turn_run == det.turn_run == CFG.turn_run_length + 1
+    for p in (900, 1023, 0, 1023):
+        assert restored.assess(readings(prox=p), LEFT) == det.assess(readings(prox=p), LEFT)
+    assert restored.turn_run == det.turn_run == cfg.turn_run_length + 4
 
 
 @pytest.mark.parametrize(
     "state",
-    [{}, {"turn_run": -1}, {"turn_run": "3"}, {"turn_run": True}, {"turn_run": 1, "x": 2}, [1]],
+    [{}, {"turn_run": -1}, {"turn_run": "3"}, {"turn_run": True}, {"turn_run": 1, "x": 2}, [1],
+     {"turn_run": 1, "turn_action": 7}],
 )
 def test_bad_state_is_refused(state: object) -> None:
     with pytest.raises(ValueError, match="reward detector state"):

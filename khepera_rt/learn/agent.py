@@ -95,7 +95,10 @@ class Agent:
             config.trace == "replacing",
             config.decay_on == "every_step",
         )
-        self._part = StatePartition(n, config.vigilance, config.min_visits, config.max_states)
+        self._part = StatePartition(
+            n, config.vigilance, config.min_visits, config.max_states, config.novelty_check
+        )
+        self._cut_at_reward = config.trace_cut == "reward"
         self._history: deque[tuple[int, ...]] = deque(maxlen=self._c)
         self._history_vec: History | None = None
         self._steps = 0
@@ -116,6 +119,9 @@ class Agent:
             self._after_gap = False  # the reward after a gap belongs to no known rule
         elif self._learns and reward:
             self._ps.credit(reward)
+            if self._cut_at_reward:
+                # classic PS: every reward ends an episode; the next rule starts a new one
+                self._ps.reset_trace()
         parted = False
         arrived = base != self._cur_base
         if arrived or self._history_by_step:
@@ -162,7 +168,7 @@ class Agent:
         """
         if self._learns and reward:
             self._ps.credit(reward)
-        if self.config.reset_trace_on_goal:
+        if self.config.reset_trace_on_goal or self._cut_at_reward:
             self._ps.reset_trace()
         self._episodes += 1
         self._after_gap = False

@@ -21,10 +21,10 @@ Contradiction
 Partition control (all must hold, else "s_u = s_t" and nothing changes)
     1. ``visits(s_t) > N`` (``min_visits``): the state was entered more than N times;
     2. ART vigilance, Eq. 3: ``T = ||D_{s_t} - D_{s_u}|| >= p`` (``vigilance``);
-    3. ``D_{s_u}`` is at distance ``>= p`` from every pattern already parted off the same base
-       state: ART makes a new category only when no existing one resonates (our addition, so two
-       parted states never share a neighbourhood);
-    4. fewer than ``max_states`` states exist.
+    3. only with ``novelty_check`` (not in the paper, off by default): ``D_{s_u}`` is at
+       distance ``>= p`` from every pattern already parted off the same base state, so two
+       parted states never share a neighbourhood;
+    4. fewer than ``max_states`` states exist (a memory bound, not in the paper).
 
     Then a new state ``j'`` with memory pattern ``w_{j'} = D_{s_u}`` is added under the base
     state of ``s_t``, the current occurrence ``s_u`` becomes ``j'`` and ``(j', a_u) -> s_{u+1}``
@@ -60,6 +60,7 @@ class StatePartition:
         vigilance: float,
         min_visits: int,
         max_states: int,
+        novelty_check: bool = False,
     ) -> None:
         if vigilance <= 0:
             raise ValueError(f"vigilance must be > 0, got {vigilance}")
@@ -67,6 +68,7 @@ class StatePartition:
         self.vigilance = float(vigilance)
         self.min_visits = int(min_visits)
         self.max_states = int(max_states)
+        self.novelty_check = bool(novelty_check)
         self.parent: list[int] = list(range(n_base_states))
         self.visits: list[int] = [0] * n_base_states
         self.patterns: dict[int, History] = {}
@@ -121,15 +123,16 @@ class StatePartition:
         return new
 
     def may_part(self, state: int, recorded: History, current: History) -> bool:
-        """The paper's partition control (1) and (2), plus our (3) and (4)."""
+        """The paper's partition control (1) and (2), plus the optional (3) and the cap (4)."""
         if self.visits[state] <= self.min_visits:
             return False
         p = self.vigilance
         if math.dist(recorded, current) < p:
             return False
-        for k in self.children.get(self.parent[state], ()):
-            if math.dist(current, self.patterns[k]) < p:
-                return False
+        if self.novelty_check:
+            for k in self.children.get(self.parent[state], ()):
+                if math.dist(current, self.patterns[k]) < p:
+                    return False
         return len(self.parent) < self.max_states
 
     def _add_state(self, base: int, pattern: History) -> int:

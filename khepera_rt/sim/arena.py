@@ -14,10 +14,12 @@ counter-clockwise from +x.  A file looks like this (every key is documented in
     name = "block"
     points = [[330, 220], [450, 220], [450, 380], [330, 380], [330, 220]]
     reflectance = 1.0           # optional: IR reflectance relative to white paper (0..1]
+    height = 40                 # optional, mm: unset, the obstacle is taller than the lamp
 
     [lamp]
     position = [680, 480]
     intensity = 1.0             # optional: 1.0 is the manual's 50 W lamp
+    height = 100                # optional, mm above the floor: unset, at the sensors' height
 
     [start]                     # either a pose ...
     pose = [120, 120, 45]       # x mm, y mm, heading deg
@@ -38,6 +40,14 @@ A malformed file raises :class:`ArenaError` naming the file, the field and what 
 Polygons must be closed (the first point repeated at the end) so that a truncated point list
 is caught rather than silently closed.  Polygons that contain the lamp (a lamp stand) block
 the robot and the IR sensors but cast no shadow.
+
+Shadows: a wall stands between a light sensor and the lamp when it crosses the line from the
+sensor to the lamp *and* is taller than that line where it crosses: the line rises from
+:data:`SENSOR_HEIGHT_MM` at the sensor to ``lamp.height`` at the lamp, so at the fraction
+``t`` of the way it is ``h_s + (h_lamp - h_s) * t`` high.  An obstacle without ``height`` is
+taller than any lamp, and a lamp without ``height`` stands at the sensors' height: then every
+obstacle in the way shadows the lamp, as in the arenas written before heights existed.  The
+boundary always shadows (it is the room's wall).
 """
 
 from __future__ import annotations
@@ -54,6 +64,10 @@ import numpy as np
 
 BODY_RADIUS_MM = 28.0
 """Radius of the robot's round body, mm (Khepera I: 55-58 mm across)."""
+SENSOR_HEIGHT_MM = 20.0
+"""Height of the light sensors above the floor, mm (the Khepera I body is about 30 mm high)."""
+HEIGHT_MAX_MM = 10_000.0
+"""Largest obstacle or lamp height an arena file may give, mm."""
 
 ARENAS_PACKAGE = "khepera_rt.sim"
 
@@ -69,6 +83,8 @@ class Polygon:
     name: str
     points: tuple[tuple[float, float], ...]
     reflectance: float = 1.0
+    height: float | None = None
+    """mm above the floor; ``None``: taller than the lamp (it shadows whatever is behind it)."""
 
     def contains(self, x: float, y: float) -> bool:
         """Even-odd point-in-polygon test."""
@@ -118,6 +134,8 @@ class Arena:
     goal_center: tuple[float, float]
     goal_radius: float
     landmarks: tuple[Landmark, ...] = ()
+    lamp_height: float | None = None
+    """mm above the floor; ``None``: at the light sensors' height (:data:`SENSOR_HEIGHT_MM`)."""
     # Every wall as segment arrays (a -> b), built in __post_init__ for vectorised geometry.
     seg_a: np.ndarray = field(init=False, repr=False)
     seg_b: np.ndarray = field(init=False, repr=False)
@@ -125,12 +143,18 @@ class Arena:
     seg_len2: np.ndarray = field(init=False, repr=False)
     seg_reflectance: np.ndarray = field(init=False, repr=False)
     seg_occludes_light: np.ndarray = field(init=False, repr=False)
+    """Whether each segment can shadow the lamp from some sensor position."""
+    seg_height: np.ndarray = field(init=False, repr=False)
+    """Each segment's height for the shadow test, mm: inf for the boundary and untold heights,
+    -inf for a lamp stand (never shadows)."""
 
     def __post_init__(self) -> None:
         starts: list[np.ndarray] = []
         ends: list[np.ndarray] = []
         refl: list[float] = []
         occludes: list[bool] = []
+        heights: list[float] = []
+        lowest_line = min(SENSOR_HEIGHT_MM, self.light_line_height(1.0))
         for poly in (self.boundary, *self.obstacles):
             pts = np.asarray(poly.points, dtype=float)
             starts.append(pts[:-1])
@@ -138,8 +162,14 @@ class Arena:
             n = len(pts) - 1
             refl += [poly.reflectance] * n
             # A polygon around the lamp is its stand: it blocks the robot, not the light.
-            shadow = poly is self.boundary or not poly.contains(*self.lamp)
-            occludes += [shadow] * n
+            if poly is self.boundary:
+                h = math.inf
+            elif poly.contains(*self.lamp):
+                h = -math.inf
+            else:
+                h = math.inf if poly.height is None else poly.height
+            heights += [h] * n
+            occludes += [h > lowest_line] * n
         a = np.concatenate(starts)
         b = np.concatenate(ends)
         object.__setattr__(self, "seg_a", a)
@@ -148,6 +178,12 @@ class Arena:
         object.__setattr__(self, "seg_len2", np.maximum(np.einsum("ij,ij->i", b - a, b - a), 1e-12))
         object.__setattr__(self, "seg_reflectance", np.asarray(refl))
         object.__setattr__(self, "seg_occludes_light", np.asarray(occludes, dtype=bool))
+        object.__setattr__(self, "seg_height", np.asarray(heights, dtype=float))
+
+    def light_line_height(self, t: float) -> float:
+        """Height of the sensor-to-lamp line at the fraction ``t`` of the way to the lamp, mm."""
+        lamp = SENSOR_HEIGHT_MM if self.lamp_height is None else self.lamp_height
+        return SENSOR_HEIGHT_MM + (lamp - SENSOR_HEIGHT_MM) * t
 
     @property
     def n_segments(self) -> int:
@@ -293,7 +329,7 @@ class _Checker:
         return value
 
     def polygon(self, value: Any, where: str, name: str) -> Polygon:
-        t = self.table(value, where, {"name", "points", "reflectance"}, {"points"})
+        t = self.table(value, where, {"name", "points", "reflectance", "height"}, {"points"})
         raw = t["points"]
         if not isinstance(raw, list):
             raise self.fail(f"{where}.points", "expected a list of [x, y] points")
@@ -323,8 +359,15 @@ class _Checker:
             refl = self.number(t["reflectance"], f"{where}.reflectance")
             if not 0.0 < refl <= 1.0:
                 raise self.fail(f"{where}.reflectance", f"must be in (0, 1], got {refl:g}")
+        height = self.height(t["height"], f"{where}.height") if "height" in t else None
         label = self.string(t["name"], f"{where}.name") if "name" in t else name
-        return Polygon(label, pts, refl)  # type: ignore[arg-type]
+        return Polygon(label, pts, refl, height)  # type: ignore[arg-type]
+
+    def height(self, value: Any, where: str) -> float:
+        h = self.number(value, where)
+        if not 0.0 <= h <= HEIGHT_MAX_MM:
+            raise self.fail(where, f"must be in [0, {HEIGHT_MAX_MM:g}] mm, got {h:g}")
+        return h
 
 
 def _cross(ax: float, ay: float, bx: float, by: float) -> float:
@@ -365,7 +408,8 @@ def parse_arena(data: dict[str, Any], source: str, default_name: str = "arena") 
         c.polygon(o, f"obstacle[{i}]", f"obstacle {i}") for i, o in enumerate(raw_obstacles)
     )
 
-    lamp_t = c.table(data["lamp"], "lamp", {"position", "intensity"}, {"position"})
+    lamp_t = c.table(data["lamp"], "lamp", {"position", "intensity", "height"}, {"position"})
+    lamp_height = c.height(lamp_t["height"], "lamp.height") if "height" in lamp_t else None
     lamp = c.pair(lamp_t["position"], "lamp.position")
     intensity = c.number(lamp_t.get("intensity", 1.0), "lamp.intensity")
     if intensity <= 0:
@@ -413,6 +457,7 @@ def parse_arena(data: dict[str, Any], source: str, default_name: str = "arena") 
         goal_center=(goal_center[0], goal_center[1]),
         goal_radius=goal_radius,
         landmarks=tuple(landmarks),
+        lamp_height=lamp_height,
     )
     # Start checks need the geometry, so they run on the built arena.
     if "pose" in start_t:

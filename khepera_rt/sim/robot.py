@@ -43,7 +43,7 @@ from typing import Any, Final
 
 import numpy as np
 
-from khepera_rt.sim.arena import BODY_RADIUS_MM, Arena
+from khepera_rt.sim.arena import BODY_RADIUS_MM, SENSOR_HEIGHT_MM, Arena
 
 SUBSTEP_S: Final = 0.01
 """Integration and speed-control period, seconds."""
@@ -165,6 +165,10 @@ def _segments_intersect(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarr
     return (d1 * d2 <= 0) & (d3 * d4 <= 0)
 
 
+_CellWalls = tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None]
+"""Per cell: wall starts, wall vectors (complex), reflectances, shadow mask, heights."""
+
+
 class _ArenaGrid:
     """Per-cell lists of the walls that matter, precomputed once per arena.
 
@@ -207,8 +211,8 @@ class _ArenaGrid:
         shadowing = (near < half + _SENSOR_REACH + 1.0) & occl
         # Per cell: the walls the IR rays can reach and those that can shadow the lamp,
         # cast together; ``occludes`` masks the lamp stand off the light rays.
-        self.walls: list[tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None] | None]
-        self.walls = []
+        heights = arena.seg_height
+        self.walls: list[_CellWalls | None] = []
         for in_reach, shades in zip(dist < ir_reach, shadowing, strict=True):
             idx = np.flatnonzero(in_reach | shades)
             if idx.size == 0:
@@ -216,7 +220,13 @@ class _ArenaGrid:
                 continue
             r = None if np.all(refl[idx] == 1.0) else refl[idx]
             o = None if np.all(occl[idx]) else occl[idx]
-            self.walls.append((ca[idx], ce[idx], r, o))
+            # heights matter only for the walls that can shadow and are not infinitely tall
+            h = heights[idx]
+            hs = None if np.all(np.isinf(h[occl[idx]])) else h
+            self.walls.append((ca[idx], ce[idx], r, o, hs))
+        lamp_h = SENSOR_HEIGHT_MM if arena.lamp_height is None else arena.lamp_height
+        self.line_base = SENSOR_HEIGHT_MM
+        self.line_rise = lamp_h - SENSOR_HEIGHT_MM
         self.lamp = complex(*arena.lamp)
         self.intensity = arena.lamp_intensity
 
@@ -501,7 +511,7 @@ class SimulatedKhepera:
         if walls is None:
             prox = np.zeros(8)
         else:
-            a, e, refl, occludes = walls
+            a, e, refl, occludes, heights = walls
             d = np.concatenate((rot * _R_LOCAL, to_lamp))
             q = (a - origins[:, None]).conjugate()
             den = (d.conjugate()[:, None] * e).imag
@@ -518,9 +528,13 @@ class SimulatedKhepera:
                 value = np.interp(t_ir[_RAY_INDEX, nearest], _IR_D, _IR_V, right=0.0)
                 value *= refl[nearest]
             prox = value.reshape(8, -1).dot(_RAY_WEIGHTS)
-            shadow = hit[_N_IR_RAYS:] & (t[_N_IR_RAYS:] < 1.0 - 1e-9)
+            t_light = t[_N_IR_RAYS:]
+            shadow = hit[_N_IR_RAYS:] & (t_light < 1.0 - 1e-9)
             if occludes is not None:
                 shadow &= occludes
+            if heights is not None:
+                # a wall shadows only where it is taller than the sensor-to-lamp line
+                shadow &= heights > grid.line_base + grid.line_rise * t_light
             gain[np.logical_or.reduce(shadow, 1)] = 0.0
         drop = (DARK_LEVEL - np.interp(dist, _LT_D, _LT_V)) * grid.intensity
         light = np.maximum(DARK_LEVEL - drop * gain, LIGHT_FLOOR)
