@@ -8,18 +8,39 @@ from its Section V (+200 goal, -5 obstacle, -4 turning in place).
 
 A bad field is refused with its dotted path and the reason, e.g.
 ``config.toml: learner.tau: Expected `float` >= 0.01, got 0`` and nothing starts.
+
+Every number has a finite range (its ``msgspec.Meta`` bounds, printed by ``khepera-rt config``
+as ``# range: ...`` under the field), chosen so that no legal value can hang or crash serve,
+the experiment or the learner; NaN and infinities are refused everywhere (see
+:func:`numeric_ranges`).  A few checks span two fields (the reopen backoffs, the obstacle
+thresholds) and run in :func:`from_mapping`, so ``config --check`` refuses what serve would.
 """
 
 from __future__ import annotations
 
+import functools
+import math
+import re
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, NamedTuple
 
 import msgspec
 
 Method = Literal["random", "profit_sharing", "partition"]
 """The paper's three learners: Random Search, On-line PS, On-line PS with State Partition."""
+
+
+MAX_ABS_REWARD = 1e6
+"""Largest magnitude of a reward and of the initial weight w0, weight units: the same bound as
+``khepera_rt.checkpoint.MAX_ABS_REWARD``, whose weight bounds derive from it, so that a legal
+config never makes weights every checkpoint refuses as absurd."""
+COUNT_MAX = 1_000_000
+"""Largest tick or action count a field may give (28 hours of 0.1 s ticks)."""
+VISITS_MAX = 1_000_000_000
+"""Largest ``min_visits``: more visits than a run can count (``checkpoint.MAX_STEP`` + 1)."""
+SEED_MAX = 2**32 - 1
+"""Largest seed: a 32-bit unsigned integer, the range of the experiment's run seeds."""
 
 
 def _doc(text: str, **constraints: Any) -> msgspec.Meta:
@@ -37,15 +58,26 @@ class LearnerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
         ),
     ] = "partition"
     tau: Annotated[
-        float, _doc("Boltzmann temperature of Eq. 1, in weight units (Table 2: 10.0).", ge=0.01)
+        float,
+        _doc(
+            "Boltzmann temperature of Eq. 1, in weight units (Table 2: 10.0).",
+            ge=0.01,
+            le=MAX_ABS_REWARD,
+        ),
     ] = 10.0
+    # w0's range, -1e6..1e6, is checked by from_mapping (_LOADER_RANGES), not here: a
+    # checkpoint's params convert to LearnerConfig on restore, and a checkpoint with an absurd
+    # w0 must be refused by checkpoint.check_learner_bounds, naming params.w0.
     w0: Annotated[float, _doc("Initial rule weight w0(s,a), weight units (Table 2: 50).")] = 50.0
     vigilance: Annotated[
         float,
         _doc(
             "ART vigilance p of Eq. 3: Euclidean distance between two histories at or above "
-            "which a contradicted state is parted, in interval units (Table 2: 3).",
+            "which a contradicted state is parted, in interval units (Table 2: 3).  With "
+            "Table 1's intervals (0..2) two histories are at most 2 x sqrt(5 c) apart (36 for "
+            "c = 64): a p above that parts nothing.",
             gt=0,
+            le=1000,
         ),
     ] = 3.0
     min_visits: Annotated[
@@ -54,11 +86,17 @@ class LearnerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
             "N of Table 2: a state is parted only once it has been visited more than this "
             "many times (visits).",
             ge=0,
+            le=VISITS_MAX,
         ),
     ] = 40
     history_length: Annotated[
         int,
-        _doc("c of Eq. 2: how many previous interval vectors y form the history D (steps).", ge=1),
+        _doc(
+            "c of Eq. 2: how many previous interval vectors y form the history D (steps; every "
+            "parted state keeps a pattern of 5 c numbers).",
+            ge=1,
+            le=64,
+        ),
     ] = 3
     decay: Annotated[
         float,
@@ -87,7 +125,12 @@ class LearnerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     ] = "parent"
     max_states: Annotated[
         int,
-        _doc("Hard cap on the number of states (base + parted); no partition beyond it.", ge=1),
+        _doc(
+            "Hard cap on the number of states (base + parted); no partition beyond it (states; "
+            "the largest keeps a checkpoint far below its 1 GiB limit).",
+            ge=1,
+            le=COUNT_MAX,
+        ),
     ] = 4096
     history: Annotated[
         Literal["transitions", "steps"],
@@ -192,6 +235,7 @@ class RewardConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
             "Turning in place: the penalty is given on every turn action that makes the run of "
             "consecutive turns longer than this (actions).",
             ge=1,
+            le=COUNT_MAX,
         ),
     ] = 8
     obstacle_rule: Annotated[
@@ -210,8 +254,8 @@ class RewardConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
             "With obstacle_rule = 'onset': a contact ends when every proximity reading is "
             "below this, and only then can the next one be penalised (400 is Table 1's 'nothing "
             "near' interval edge; 100, the default, is about 80 mm from white paper: the robot "
-            "must get well clear), proximity units 0..1023.  Calibrated on Random Search's total "
-            "(docs/results/calibration).",
+            "must get well clear), proximity units 0..1023, at most obstacle_proximity_min.  "
+            "Calibrated on Random Search's total (docs/results/calibration).",
             ge=0,
             le=1023,
         ),
@@ -246,13 +290,25 @@ class SerialConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
         _doc("Line speed in baud (8N2, 11 bits a character)."),
     ] = 38400
     reply_timeout: Annotated[
-        float, _doc("How long to wait for a tick's replies before the tick fails, seconds.", gt=0)
+        float,
+        _doc(
+            "How long to wait for a tick's replies before the tick fails, seconds (serve also "
+            "wants it shorter than runtime.tick_period).",
+            ge=0.001,
+            le=10,
+        ),
     ] = 0.05
     reopen_backoff_min: Annotated[
-        float, _doc("First delay before reopening a lost port, seconds.", gt=0)
+        float, _doc("First delay before reopening a lost port, seconds.", ge=0.001, le=60)
     ] = 0.1
     reopen_backoff_max: Annotated[
-        float, _doc("Longest delay between reopen attempts (jittered exponential), s.", gt=0)
+        float,
+        _doc(
+            "Longest delay between reopen attempts (jittered exponential), seconds, at least "
+            "reopen_backoff_min.",
+            ge=0.001,
+            le=3600,
+        ),
     ] = 5.0
     budget_margin: Annotated[
         float,
@@ -270,16 +326,40 @@ class RuntimeConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     """The control loop."""
 
     tick_period: Annotated[
-        float, _doc("Control period: one action every this many seconds (paper: 0.1).", gt=0)
+        float,
+        _doc(
+            "Control period: one action every this many seconds (paper: 0.1).  At least the "
+            "simulator's 10 ms sub-step; at most 10 s, so a simulated tick integrates at most "
+            "1000 sub-steps.",
+            ge=0.01,
+            le=10,
+        ),
     ] = 0.1
     max_missed_ticks: Annotated[
         int,
-        _doc("Consecutive failed ticks after which the motors are stopped (ticks).", ge=1),
+        _doc(
+            "Consecutive failed ticks after which the motors are stopped (ticks).",
+            ge=1,
+            le=COUNT_MAX,
+        ),
     ] = 3
     weights_every: Annotated[
-        int, _doc("Publish the full learner snapshot every this many ticks (ticks).", ge=1)
+        int,
+        _doc(
+            "Publish the full learner snapshot every this many ticks (ticks).",
+            ge=1,
+            le=COUNT_MAX,
+        ),
     ] = 100
-    seed: Annotated[int, _doc("Seed of every random generator of a run.", ge=0)] = 0
+    seed: Annotated[
+        int,
+        _doc(
+            "Seed of every random generator of a run (a 32-bit unsigned integer, as the "
+            "experiment's run seeds).",
+            ge=0,
+            le=SEED_MAX,
+        ),
+    ] = 0
 
 
 class BusConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -305,7 +385,11 @@ class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     """The simulated robot, used when no serial port is given."""
 
     arena: Annotated[
-        str, _doc("Arena: a shipped name ('default', 'aliased') or a path to a TOML file.")
+        str,
+        _doc(
+            "Arena: a shipped name ('default', 'aliased', 'open') or a path to a TOML file "
+            "(`khepera-rt sim --list` lists the shipped ones)."
+        ),
     ] = "default"
     noise: Annotated[
         bool, _doc("Sensor and wheel noise on (off only for tests of exact geometry).")
@@ -328,12 +412,97 @@ class ConfigError(ValueError):
     """A configuration file, field or override that cannot be used; says which and why."""
 
 
+class Range(NamedTuple):
+    """The legal values of one number of the config: ``lo <= x <= hi`` (``<`` where open)."""
+
+    lo: float
+    hi: float
+    lo_open: bool = False
+    hi_open: bool = False
+
+    def contains(self, value: float) -> bool:
+        """Whether ``value`` is legal (never for NaN)."""
+        above = value > self.lo if self.lo_open else value >= self.lo
+        below = value < self.hi if self.hi_open else value <= self.hi
+        return bool(above and below)
+
+    def text(self, name: str = "x") -> str:
+        """``0.01 <= tick_period <= 10``."""
+        lo_op = "<" if self.lo_open else "<="
+        hi_op = "<" if self.hi_open else "<="
+        return f"{_number(self.lo)} {lo_op} {name} {hi_op} {_number(self.hi)}"
+
+
+_LOADER_RANGES: dict[str, Range] = {
+    "learner.w0": Range(-MAX_ABS_REWARD, MAX_ABS_REWARD),
+}
+"""Ranges checked by :func:`from_mapping` rather than by the field's ``msgspec.Meta`` (w0: see
+the comment at :attr:`LearnerConfig.w0`)."""
+
+
+@functools.cache
+def numeric_ranges() -> dict[str, Range]:
+    """The range of every int and float field, by dotted name (``runtime.tick_period``).
+
+    Taken from the fields' ``msgspec.Meta`` bounds (and :data:`_LOADER_RANGES`); a field
+    without a bound on one side would show an infinite end (none has)."""
+    out: dict[str, Range] = {}
+    for section in msgspec.structs.fields(Config):
+        info = msgspec.inspect.type_info(section.type)
+        assert isinstance(info, msgspec.inspect.StructType)
+        for f in info.fields:
+            dotted = f"{section.name}.{f.name}"
+            t = f.type.type if isinstance(f.type, msgspec.inspect.Metadata) else f.type
+            if not isinstance(t, msgspec.inspect.IntType | msgspec.inspect.FloatType):
+                continue
+            if dotted in _LOADER_RANGES:
+                out[dotted] = _LOADER_RANGES[dotted]
+                continue
+            lo = t.ge if t.ge is not None else t.gt
+            hi = t.le if t.le is not None else t.lt
+            out[dotted] = Range(
+                -math.inf if lo is None else lo,
+                math.inf if hi is None else hi,
+                lo_open=t.ge is None and t.gt is not None,
+                hi_open=t.le is None and t.lt is not None,
+            )
+    return out
+
+
 def from_mapping(data: dict[str, Any], source: str = "config") -> Config:
     """Validate a parsed mapping into a :class:`Config`, naming the bad field on error."""
     try:
-        return msgspec.convert(data, Config, strict=False)
+        config = msgspec.convert(data, Config, strict=False)
     except msgspec.ValidationError as exc:
-        raise ConfigError(f"{source}: {_readable(exc)}") from None
+        raise ConfigError(f"{source}: {_readable(exc, data)}") from None
+    problem = _problem(config)
+    if problem:
+        raise ConfigError(f"{source}: {problem}")
+    return config
+
+
+def _problem(config: Config) -> str | None:
+    """What is wrong with a converted config beyond its fields' own bounds, or ``None``."""
+    for dotted, legal in numeric_ranges().items():
+        section, name = dotted.split(".")
+        value = getattr(getattr(config, section), name)
+        if isinstance(value, float) and not math.isfinite(value):
+            return f"{dotted}: expected a finite number ({legal.text(name)}), got {_number(value)}"
+        if not legal.contains(value):
+            return f"{dotted}: expected {legal.text(name)}, got {_number(value)}"
+    serial, reward = config.serial, config.reward
+    if serial.reopen_backoff_max < serial.reopen_backoff_min:
+        return (
+            f"serial.reopen_backoff_max: {_number(serial.reopen_backoff_max)} s is below "
+            f"serial.reopen_backoff_min {_number(serial.reopen_backoff_min)} s"
+        )
+    if reward.obstacle_clear_below > reward.obstacle_proximity_min:
+        return (
+            f"reward.obstacle_clear_below: {reward.obstacle_clear_below} is above "
+            f"reward.obstacle_proximity_min {reward.obstacle_proximity_min}: a contact could "
+            "end while it still holds"
+        )
+    return None
 
 
 def load(path: str | Path | None) -> Config:
@@ -381,20 +550,53 @@ def parse_assignment(text: str) -> tuple[str, Any]:
     return key.strip(), value
 
 
-def _readable(exc: msgspec.ValidationError) -> str:
-    # msgspec says "... - at `$.learner.tau`"; turn that into "learner.tau: ...".
+_MISSING = object()
+
+
+def _readable(exc: msgspec.ValidationError, data: Any = _MISSING) -> str:
+    # msgspec says "... - at `$.learner.tau`"; turn that into "learner.tau: ...", and add the
+    # value it refused ("..., got 1e+23") when it does not say it.
     text = str(exc)
     message, sep, where = text.rpartition(" - at `")
     if sep:
         path = where.rstrip("`").removeprefix("$").lstrip(".")
+        value = _lookup(data, path)
+        if ", got " not in message and isinstance(value, int | float | str | list | tuple):
+            shown = _number(value) if isinstance(value, int | float) else _toml_value(value)
+            message = f"{message}, got {shown}"
         return f"{path}: {message}"
     return text
+
+
+def _lookup(data: Any, path: str) -> Any:
+    """The value at a msgspec path (``reward.goal_light_sensors[2]``) of ``data``, if any."""
+    node = data
+    for part in re.findall(r"\[\d+\]|[^.\[\]]+", path):
+        if part.startswith("["):
+            index = int(part[1:-1])
+            if not isinstance(node, list | tuple) or index >= len(node):
+                return _MISSING
+            node = node[index]
+        elif isinstance(node, dict) and part in node:
+            node = node[part]
+        else:
+            return _MISSING
+    return node
+
+
+def _number(value: float) -> str:
+    """A number as short as it reads back exactly: 1e+07, 0.1, 10.000000000000002, nan."""
+    if isinstance(value, bool) or not isinstance(value, float):
+        return str(value)
+    short = f"{value:g}"
+    return short if float(short) == value else repr(value)
 
 
 def default_toml() -> str:
     """A complete, commented config file with every default, built from the field docs."""
     lines = ["# khepera-rt configuration: every field, its unit and its default.", ""]
     defaults = msgspec.to_builtins(Config())
+    ranges = numeric_ranges()
     for section_name, section_type in Config.__annotations__.items():
         struct = getattr(Config(), section_name)
         lines.append(f"[{section_name}]")
@@ -406,6 +608,9 @@ def default_toml() -> str:
             meta_doc = _field_doc(f.type)
             if meta_doc:
                 lines.append(f"# {meta_doc}")
+            legal = ranges.get(f"{section_name}.{f.name}")
+            if legal is not None:
+                lines.append(f"# range: {legal.text(f.name)}")
             value = defaults[section_name][f.name]
             if value is None:
                 lines.append(f"# {f.name} =")

@@ -179,7 +179,8 @@ def check_usage(args: argparse.Namespace, config: Config) -> None:
             load_arena(config.sim.arena)
         except ArenaError as exc:
             raise UsageError(f"--arena: {exc}") from None
-    _check_checkpoint_bounds(config)
+    # Rewards and w0 beyond checkpoint.MAX_ABS_REWARD (weights every checkpoint would refuse as
+    # absurd) are refused where the config is loaded: config.MAX_ABS_REWARD.
     if args.checkpoint_dir:
         _probe_folder(Path(args.checkpoint_dir), "--checkpoint-dir")
         if not args.resume:
@@ -190,24 +191,6 @@ def check_usage(args: argparse.Namespace, config: Config) -> None:
             raise UsageError(f"--summary: folder {parent} does not exist")
         if not os.access(parent, os.W_OK):
             raise UsageError(f"--summary: folder {parent} is not writable")
-
-
-def _check_checkpoint_bounds(config: Config) -> None:
-    """Rewards and w0 beyond ``checkpoint.MAX_ABS_REWARD`` would make weights that every
-    checkpoint (file, service, resume) refuses as absurd: refuse them before the run."""
-    from khepera_rt.checkpoint import MAX_ABS_REWARD
-
-    for name, value in (
-        ("reward.goal_reward", config.reward.goal_reward),
-        ("reward.obstacle_penalty", config.reward.obstacle_penalty),
-        ("reward.turn_penalty", config.reward.turn_penalty),
-        ("learner.w0", config.learner.w0),
-    ):
-        if not abs(value) <= MAX_ABS_REWARD:
-            raise UsageError(
-                f"{name}: {value:g} exceeds {MAX_ABS_REWARD:g} in magnitude, the most a "
-                "checkpoint accepts"
-            )
 
 
 def _refuse_mixing_runs(path: Path, robot_id: str) -> None:

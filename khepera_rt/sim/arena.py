@@ -35,6 +35,11 @@ counter-clockwise from +x.  A file looks like this (every key is documented in
     pose = [x, y, heading_deg]
     note = "..."
 
+Every number is finite and inside a documented range: coordinates (points, positions, centres,
+poses, start regions) within +-:data:`COORD_MAX_MM`, headings within +-:data:`HEADING_MAX_DEG`,
+``lamp.intensity`` in (0, :data:`LAMP_INTENSITY_MAX`], ``goal.radius`` in
+(0, :data:`GOAL_RADIUS_MAX_MM`], heights in [0, :data:`HEIGHT_MAX_MM`], reflectances in (0, 1].
+
 A malformed file raises :class:`ArenaError` naming the file, the field and what is wrong, e.g.
 ``arena.toml: obstacle[1].points: polygon is open: last point [330, 380] is not the first``.
 Polygons must be closed (the first point repeated at the end) so that a truncated point list
@@ -68,6 +73,16 @@ SENSOR_HEIGHT_MM = 20.0
 """Height of the light sensors above the floor, mm (the Khepera I body is about 30 mm high)."""
 HEIGHT_MAX_MM = 10_000.0
 """Largest obstacle or lamp height an arena file may give, mm."""
+COORD_MAX_MM = 100_000.0
+"""Largest magnitude of a coordinate an arena file may give, mm (a 200 m square: every squared
+distance of the geometry stays far from overflow)."""
+HEADING_MAX_DEG = 360.0
+"""Largest magnitude of a heading an arena file may give, degrees (one turn either way)."""
+LAMP_INTENSITY_MAX = 100.0
+"""Largest lamp intensity, relative to the manual's 50 W lamp (1.0); the light sensors
+saturate long before."""
+GOAL_RADIUS_MAX_MM = COORD_MAX_MM
+"""Largest goal radius, mm."""
 
 ARENAS_PACKAGE = "khepera_rt.sim"
 
@@ -309,16 +324,44 @@ class _Checker:
             raise self.fail(where, f"expected a finite number, got {value!r}")
         return float(value)
 
+    def bounded(self, value: Any, where: str, limit: float, unit: str) -> float:
+        """A number within +-``limit``."""
+        v = self.number(value, where)
+        if not -limit <= v <= limit:
+            raise self.fail(where, f"must be in [-{limit:g}, {limit:g}] {unit}, got {v:g}")
+        return v
+
+    def coord(self, value: Any, where: str) -> float:
+        return self.bounded(value, where, COORD_MAX_MM, "mm")
+
     def pair(self, value: Any, where: str, n: int = 2) -> tuple[float, ...]:
         if not isinstance(value, list) or len(value) != n:
             raise self.fail(where, f"expected a list of {n} numbers, got {value!r}")
         return tuple(self.number(v, f"{where}[{i}]") for i, v in enumerate(value))
 
-    def range_(self, value: Any, where: str) -> tuple[float, float]:
+    def point(self, value: Any, where: str) -> tuple[float, float]:
+        """``[x, y]``, mm, each within +-:data:`COORD_MAX_MM`."""
+        x, y = self.pair(value, where)
+        return self.coord(x, f"{where}[0]"), self.coord(y, f"{where}[1]")
+
+    def pose(self, value: Any, where: str) -> tuple[float, float, float]:
+        """``[x mm, y mm, heading deg]``, within +-:data:`COORD_MAX_MM` and +-360 deg."""
+        x, y, h = self.pair(value, where, 3)
+        return (
+            self.coord(x, f"{where}[0]"),
+            self.coord(y, f"{where}[1]"),
+            self.bounded(h, f"{where}[2]", HEADING_MAX_DEG, "deg"),
+        )
+
+    def range_(
+        self, value: Any, where: str, limit: float = COORD_MAX_MM, unit: str = "mm"
+    ) -> tuple[float, float]:
         if isinstance(value, int | float) and not isinstance(value, bool):
-            v = self.number(value, where)
+            v = self.bounded(value, where, limit, unit)
             return v, v
         lo, hi = self.pair(value, where)
+        lo = self.bounded(lo, f"{where}[0]", limit, unit)
+        hi = self.bounded(hi, f"{where}[1]", limit, unit)
         if lo > hi:
             raise self.fail(where, f"range [{lo:g}, {hi:g}] is empty (min > max)")
         return lo, hi
@@ -333,7 +376,7 @@ class _Checker:
         raw = t["points"]
         if not isinstance(raw, list):
             raise self.fail(f"{where}.points", "expected a list of [x, y] points")
-        pts = tuple(tuple(self.pair(p, f"{where}.points[{i}]")) for i, p in enumerate(raw))
+        pts = tuple(self.point(p, f"{where}.points[{i}]") for i, p in enumerate(raw))
         if len(pts) < 4:
             raise self.fail(
                 f"{where}.points",
@@ -361,7 +404,7 @@ class _Checker:
                 raise self.fail(f"{where}.reflectance", f"must be in (0, 1], got {refl:g}")
         height = self.height(t["height"], f"{where}.height") if "height" in t else None
         label = self.string(t["name"], f"{where}.name") if "name" in t else name
-        return Polygon(label, pts, refl, height)  # type: ignore[arg-type]
+        return Polygon(label, pts, refl, height)
 
     def height(self, value: Any, where: str) -> float:
         h = self.number(value, where)
@@ -410,18 +453,27 @@ def parse_arena(data: dict[str, Any], source: str, default_name: str = "arena") 
 
     lamp_t = c.table(data["lamp"], "lamp", {"position", "intensity", "height"}, {"position"})
     lamp_height = c.height(lamp_t["height"], "lamp.height") if "height" in lamp_t else None
-    lamp = c.pair(lamp_t["position"], "lamp.position")
+    lamp = c.point(lamp_t["position"], "lamp.position")
     intensity = c.number(lamp_t.get("intensity", 1.0), "lamp.intensity")
     if intensity <= 0:
         raise c.fail("lamp.intensity", f"must be > 0, got {intensity:g}")
+    if intensity > LAMP_INTENSITY_MAX:
+        raise c.fail(
+            "lamp.intensity",
+            f"must be at most {LAMP_INTENSITY_MAX:g} (1.0 is the 50 W lamp), got {intensity:g}",
+        )
     if not boundary.contains(*lamp):
         raise c.fail("lamp.position", f"{list(lamp)} is outside the boundary")
 
     goal_t = c.table(data["goal"], "goal", {"center", "radius"}, {"center", "radius"})
-    goal_center = c.pair(goal_t["center"], "goal.center")
+    goal_center = c.point(goal_t["center"], "goal.center")
     goal_radius = c.number(goal_t["radius"], "goal.radius")
     if goal_radius <= 0:
         raise c.fail("goal.radius", f"must be > 0, got {goal_radius:g}")
+    if goal_radius > GOAL_RADIUS_MAX_MM:
+        raise c.fail(
+            "goal.radius", f"must be at most {GOAL_RADIUS_MAX_MM:g} mm, got {goal_radius:g}"
+        )
     if not boundary.contains(*goal_center):
         raise c.fail("goal.center", f"{list(goal_center)} is outside the boundary")
 
@@ -436,11 +488,11 @@ def parse_arena(data: dict[str, Any], source: str, default_name: str = "arena") 
     landmarks: list[Landmark] = []
     for i, lm in enumerate(landmarks_raw):
         t = c.table(lm, f"landmark[{i}]", {"name", "pose", "note"}, {"name", "pose"})
-        pose = c.pair(t["pose"], f"landmark[{i}].pose", 3)
+        pose = c.pose(t["pose"], f"landmark[{i}].pose")
         landmarks.append(
             Landmark(
                 c.string(t["name"], f"landmark[{i}].name"),
-                (pose[0], pose[1], pose[2]),
+                pose,
                 c.string(t.get("note", ""), f"landmark[{i}].note"),
             )
         )
@@ -461,8 +513,8 @@ def parse_arena(data: dict[str, Any], source: str, default_name: str = "arena") 
     )
     # Start checks need the geometry, so they run on the built arena.
     if "pose" in start_t:
-        p = c.pair(start_t["pose"], "start.pose", 3)
-        start_pose = (p[0], p[1], p[2])
+        p = c.pose(start_t["pose"], "start.pose")
+        start_pose = p
         why = arena.where_blocked(p[0], p[1])
         if why is not None:
             raise c.fail("start.pose", f"the robot cannot start at {list(p[:2])}: {why}")
@@ -471,7 +523,12 @@ def parse_arena(data: dict[str, Any], source: str, default_name: str = "arena") 
         start_region = StartRegion(
             c.range_(r["x"], "start.region.x"),
             c.range_(r["y"], "start.region.y"),
-            c.range_(r.get("heading_deg", [-180.0, 180.0]), "start.region.heading_deg"),
+            c.range_(
+                r.get("heading_deg", [-180.0, 180.0]),
+                "start.region.heading_deg",
+                HEADING_MAX_DEG,
+                "deg",
+            ),
         )
         # The whole box must be free: check a 5 x 5 grid over it.
         for gx in np.linspace(*start_region.x, 5):
