@@ -666,33 +666,53 @@ def showcase_run(runs: Sequence[RunResult]) -> RunResult | None:
 
 
 def plot_trajectories(results: Sequence[RunResult], arena_name: str, path: Path) -> None:
+    """The showcase run's path of each method on the arena, one dot a tick.
+
+    The poses are every tick's (``_run`` records each one), and the drawn episode holds no
+    reset: it runs from the start after a goal to the tick before the next goal's reset.  A
+    long straight segment is the robot driving forward for many ticks (6.4 mm a tick at the
+    default speed), which the dots show; it is neither down-sampling nor a jump.
+    """
     plt = _pyplot()
 
     from khepera_rt.sim.arena import load_arena
     from khepera_rt.sim.plot import draw_arena
 
+    def count(n: int, noun: str) -> str:
+        return f"{n} {noun}" if n == 1 else f"{n} {noun}s"  # "1 goal", "0 goals"
+
     arena = load_arena(arena_name)
     groups = by_method(results)
     methods = [m for m in METHODS if m in groups]
-    fig, axes = plt.subplots(1, len(methods), figsize=(4.6 * len(methods), 4.4), squeeze=False)
+    fig, axes = plt.subplots(1, len(methods), figsize=(4.6 * len(methods) + 1.4, 4.4),
+                             squeeze=False)  # fmt: skip
     for ax, method in zip(axes[0], methods, strict=True):
         draw_arena(ax, arena)
         run = showcase_run(groups[method])
         if run is not None and run.trajectory:
             xy = np.array(run.trajectory, dtype=float)
-            ax.plot(xy[:, 0], xy[:, 1], "-", lw=1.0, color="tab:blue")
-            ax.plot(xy[0, 0], xy[0, 1], "o", color="tab:green", label="start")
-            ax.plot(xy[-1, 0], xy[-1, 1], "x", color="tab:red", label="end")
+            ax.plot(xy[:, 0], xy[:, 1], ".-", lw=0.8, ms=2.0, color="tab:blue",
+                    label="path, a dot a tick")  # fmt: skip
+            ax.plot(xy[0, 0], xy[0, 1], "o", color="tab:green", label="start of the path")
+            ax.plot(
+                xy[-1, 0], xy[-1, 1], "x", color="tab:red", ms=8, mew=2, label="end of the path"
+            )
             what = (
-                "its last episode, start to goal"
+                f"its last episode, start to goal, {count(len(xy), 'step')}"
                 if run.trajectory_complete
-                else "last 600 steps (no goal)"
+                else f"its last {count(len(xy), 'step')}"
             )
             ax.set_title(
-                f"{METHOD_LABELS[method]}\nrun {run.index} ({run.goals} goals): {what}, "
-                f"{len(xy)} steps",
+                f"{METHOD_LABELS[method]}\nrun {run.index} ({count(run.goals, 'goal')}): {what}",
                 fontsize=9,
             )
+    # one legend for the row (every panel draws the same things), right of the last panel;
+    # the panel with the most entries gives it, so a panel without a path does not shorten it
+    handles, labels = max(
+        (ax.get_legend_handles_labels() for ax in axes[0]), key=lambda h: len(h[1])
+    )
+    axes[0][-1].legend(handles, labels, loc="center left", bbox_to_anchor=(1.03, 0.5),
+                       fontsize=8)  # fmt: skip
     _save(plt, fig, path, dpi=110)
 
 
@@ -756,18 +776,40 @@ def _half(s: Summary) -> float:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--runs", type=int, default=20, help="runs per method (paper: 20)")
-    parser.add_argument("--steps", type=int, default=5000, help="steps per run (paper: 5000)")
+    # every help says its default in words: a bare ArgumentDefaultsHelpFormatter would print
+    # "(default: None)" for --arena and --config and "(default: [])" for --set, which tell a
+    # new user nothing; %(default)s keeps the numbers in step with the defaults below
+    parser.add_argument(
+        "--runs", type=int, default=20, help="runs per method (default: %(default)s, the paper's)"
+    )
+    parser.add_argument(
+        "--steps", type=int, default=5000, help="steps per run (default: %(default)s, the paper's)"
+    )
     parser.add_argument(
         "--methods",
         default=",".join(METHODS),
-        help="comma-separated subset of " + ",".join(METHODS),
+        help="comma-separated subset of " + ",".join(METHODS) + " (default: all three)",
     )
-    parser.add_argument("--arena", default=None, help="arena name or TOML file (default: default)")
-    parser.add_argument("--seed", type=int, default=0, help="experiment seed")
-    parser.add_argument("--jobs", type=int, default=0, help="worker processes (0: one per core)")
-    parser.add_argument("--out", default="out/experiment", help="output folder")
-    parser.add_argument("--config", default=None, help="TOML config file")
+    parser.add_argument(
+        "--arena",
+        default=None,
+        help="arena name or TOML file (default: the config's sim.arena, itself 'default')",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=0, help="experiment seed (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--jobs",
+        type=int,
+        default=0,
+        help="worker processes (default: %(default)s, one per core)",
+    )
+    parser.add_argument(
+        "--out", default="out/experiment", help="output folder (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--config", default=None, help="TOML config file (default: none, the built-in defaults)"
+    )
     parser.add_argument(
         "--set",
         dest="overrides",
@@ -775,16 +817,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=[],
         metavar="FIELD=VALUE",
         help="override a config field, e.g. learner.vigilance=2.5 or p=2.5 (the paper's "
-        "symbols p, tau, w0, N, c are accepted; repeatable)",
+        "symbols p, tau, w0, N, c are accepted; repeatable; default: none)",
     )
     parser.add_argument(
         "--sweep",
         default=None,
         metavar="FIELD=V1,V2,...",
-        help="run the comparison across values of one field, e.g. p=1,2,3,4,5",
+        help="run the comparison across values of one field, e.g. p=1,2,3,4,5 (default: no "
+        "sweep, one comparison)",
     )
-    parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    parser.add_argument("--quiet", action="store_true", help="no progress output")
+    parser.add_argument(
+        "--no-plots", action="store_true", help="skip the PNG plots (default: draw them)"
+    )
+    parser.add_argument(
+        "--quiet",
+        action="store_true",
+        help="no progress output (default: a progress bar, or a line every 10 %% of the runs "
+        "when stderr is no terminal)",
+    )
 
 
 SET_BY_EXPERIMENT = ("learner.method", "runtime.seed")

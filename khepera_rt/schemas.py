@@ -3,8 +3,9 @@
 ``schemas/<tag>.json`` is generated from each Struct of :data:`khepera_rt.messages.MESSAGES`
 with :func:`msgspec.json.schema`; a subscriber in any language decodes the MessagePack
 payloads with these files alone (every message is a map; its ``type`` field holds the tag).
-``--check`` compares instead of writing and fails, naming the stale files, when one is out
-of date - the test suite runs it, so a message change without regenerated schemas fails.
+``--check`` compares instead of writing and fails, naming the files that are missing and
+those that are out of date (they differ) - the test suite runs it, so a message change
+without regenerated schemas fails.
 """
 
 from __future__ import annotations
@@ -34,14 +35,24 @@ def render(tag: str) -> str:
     return json.dumps(schema, indent=2, sort_keys=True) + "\n"
 
 
-def stale(directory: Path = DEFAULT_DIR) -> list[str]:
-    """File names under ``directory`` that are missing or differ from the messages."""
-    out = []
+def compare(directory: Path = DEFAULT_DIR) -> tuple[list[str], list[str]]:
+    """(missing, out of date): file names under ``directory`` that do not exist, and those
+    that exist but differ from the messages - told apart, because a missing file means a
+    wrong ``--dir`` or a first run far more often than a message change."""
+    missing, differ = [], []
     for tag in messages.MESSAGES:
         path = directory / f"{tag}.json"
-        if not path.is_file() or path.read_text(encoding="utf-8") != render(tag):
-            out.append(path.name)
-    return out
+        if not path.is_file():
+            missing.append(path.name)
+        elif path.read_text(encoding="utf-8") != render(tag):
+            differ.append(path.name)
+    return missing, differ
+
+
+def stale(directory: Path = DEFAULT_DIR) -> list[str]:
+    """File names under ``directory`` that are missing or differ from the messages."""
+    missing, differ = compare(directory)
+    return missing + differ
 
 
 def write(directory: Path = DEFAULT_DIR) -> list[Path]:
@@ -67,11 +78,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     directory: Path = args.dir
     if args.check:
-        bad = stale(directory)
-        if bad:
+        missing, differ = compare(directory)
+        if missing or differ:
+            problems = []
+            if missing:
+                folder = "" if directory.is_dir() else " (no such folder)"
+                problems.append(f"missing in {directory}{folder}: {', '.join(missing)}")
+            if differ:
+                problems.append(f"out of date in {directory}: {', '.join(differ)}")
+            again = "" if directory == DEFAULT_DIR else f" --dir {directory}"
             print(
-                f"khepera-rt schemas: out of date in {directory}: {', '.join(bad)}; "
-                "run `khepera-rt schemas` to regenerate",
+                f"khepera-rt schemas: {'; '.join(problems)}; "
+                f"run `khepera-rt schemas{again}` to regenerate",
                 file=sys.stderr,
             )
             return 1

@@ -70,3 +70,31 @@ def test_sim_without_the_flag_outlives_its_parent() -> None:
         deadline = time.monotonic() + 10
         while _alive(sim_pid) and time.monotonic() < deadline:
             time.sleep(0.05)
+
+
+def test_sim_keeps_serving_when_nobody_reads_its_logs() -> None:
+    # The cause of the control case above failing about one run in three: the parent was
+    # killed between reading the device path and the simulator writing its banner to stderr,
+    # and the banner's write to the closed pipe (EPIPE) killed the simulator.  Here the
+    # stderr reader is gone from the start: the simulator must serve on regardless.
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "khepera_rt.cli", "sim"],
+        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stderr.close()
+    try:
+        path = proc.stdout.readline().decode().strip()
+        assert path.startswith("/dev/")
+        time.sleep(1.0)
+        assert proc.poll() is None, "the simulator died writing to a closed stderr"
+        # and it still answers on its port
+        import serial
+
+        with serial.Serial(path, 38400, timeout=2) as port:
+            port.write(b"B\n")
+            assert port.readline().startswith(b"b,")
+    finally:
+        proc.terminate()
+        proc.wait(10)
+        proc.stdout.close()

@@ -11,21 +11,35 @@ banner-every=30,vanish-after=60,reappear-after=2`` or the single flags (a flag w
 same key in ``--faults``).  Times are simulated seconds.
 
 Plotting: ``khepera-rt sim --arena aliased --plot out.png [--trajectory run.csv]`` draws the
-arena, the light map, the robot with its sensors and the trajectory, and exits.
+arena, the light map, the robot with its sensors and the trajectory, and exits; a bare
+``--plot`` writes ``<arena name>.png`` (here ``aliased.png``) in the current folder.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import math
 import os
+import re
 import signal
 import sys
 from pathlib import Path
 
 from khepera_rt.sim.arena import ArenaError, arena_path, load_arena, shipped_arenas
 from khepera_rt.sim.firmware import FaultPlan, make_firmware
+
+PLOT_DEFAULT = Path("<arena name>.png")
+"""``--plot`` given without a file (told by identity: the arena's name is known only once it
+is loaded; a Path, because argparse would run a string ``const`` through ``type``)."""
+
+
+def plot_path(arena_name: str) -> Path:
+    """Where ``--plot`` with no file draws: ``<arena name>.png`` in the current folder, the
+    name made safe for a file name (an arena file may name itself anything)."""
+    safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", arena_name).strip("._") or "arena"
+    return Path(f"{safe}.png")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -76,7 +90,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     f.add_argument("--reappear-after", type=float, metavar="S",
                    help="after vanishing, a new pty appears S s later")  # fmt: skip
     p = parser.add_argument_group("plotting and checking (no serving)")
-    p.add_argument("--plot", type=Path, metavar="OUT", help="draw the arena to OUT and exit")
+    p.add_argument(
+        "--plot",
+        type=Path,
+        nargs="?",
+        const=PLOT_DEFAULT,
+        metavar="OUT",
+        help="draw the arena to OUT (PNG, SVG or PDF by suffix; without OUT: <arena name>.png "
+        "in the current folder) and exit",
+    )
     p.add_argument("--trajectory", type=Path, help="CSV trajectory (x,y or t,x,y,theta) to draw")
     p.add_argument("--pose", metavar="X,Y,DEG", help="draw the robot at this pose")
     p.add_argument("--list", action="store_true", help="list the shipped arenas and exit")
@@ -113,6 +135,8 @@ def main(args: argparse.Namespace) -> int:
         print(f"{arena_path(args.arena)}: ok ({arena.n_segments} wall segments)")
         return 0
     if args.plot is not None:
+        if args.plot is PLOT_DEFAULT:
+            args.plot = plot_path(arena.name)
         return _plot(arena, args)
     problem = _serving_problem(args)
     if problem:
@@ -141,14 +165,22 @@ def main(args: argparse.Namespace) -> int:
 
     def on_ready(path: str) -> None:
         nonlocal announced
+        # The banner goes out before the path: whoever reads the path may go away at once
+        # (a parent killed right after spawning us), and the banner must not be the write
+        # that finds the pipe closed.
+        log(f"serving arena {arena.name!r} seed {args.seed} on {path}"
+            f" (faults: {faults.describe()})")  # fmt: skip
         if not announced:
-            print(path, flush=True)
+            # nobody may read stdout any more: keep serving the robot's port regardless
+            with contextlib.suppress(OSError):
+                print(path, flush=True)
             announced = True
-        print(f"khepera-rt sim: serving arena {arena.name!r} seed {args.seed} on {path}"
-              f" (faults: {faults.describe()})", file=sys.stderr, flush=True)  # fmt: skip
 
     def log(text: str) -> None:
-        print(f"khepera-rt sim: {text}", file=sys.stderr, flush=True)
+        # A log line must never kill the simulated robot: with its reader gone (the parent
+        # killed, stderr a closed pipe) the write fails with EPIPE, and the robot keeps going.
+        with contextlib.suppress(OSError):
+            print(f"khepera-rt sim: {text}", file=sys.stderr, flush=True)
 
     try:
         serve_pty(fw, baud=args.baud, link=args.link, on_ready=on_ready,

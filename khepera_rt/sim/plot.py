@@ -8,8 +8,9 @@ contour the light split of the learner's state encoding.
 from __future__ import annotations
 
 import math
+import textwrap
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 
@@ -18,8 +19,13 @@ from khepera_rt.sim.robot import (
     _N_IR_RAYS,
     _RAY_ANGLE,
     _S_ALL,
+    MM_PER_PULSE,
+    SUBSTEP_S,
     SimulatedKhepera,
 )
+
+MAX_SPEED_MM_S: Final = 127 * MM_PER_PULSE / SUBSTEP_S
+"""The fastest the robot drives (127 pulses a 10 ms sub-step): 1016 mm/s."""
 
 
 def load_trajectory(path: str | Path) -> np.ndarray:
@@ -50,6 +56,29 @@ def write_trajectory(path: str | Path, rows: np.ndarray) -> Path:
     lines += [f"{t:.2f},{x:.2f},{y:.2f},{th:.5f}" for t, x, y, th in np.asarray(rows)]
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path
+
+
+def break_at_jumps(rows: np.ndarray) -> np.ndarray:
+    """(x, y) of trajectory ``rows`` (t, x, y, theta) with a NaN row wherever the robot moved
+    farther than it can drive in the time between two rows, so the line breaks there.
+
+    A simulator record holds a row for every advance and one for every placement: after a
+    goal ``@RESET`` puts the robot back at the start at the same instant, which a plain line
+    draws as a long straight segment across the arena that the robot never drove.  Rows
+    without a time (an ``x,y`` file) are never broken: nothing tells a jump from a fast move.
+    """
+    xy = np.asarray(rows, dtype=float)[:, 1:3]
+    if len(xy) < 2:
+        return xy
+    t = np.asarray(rows, dtype=float)[:, 0]
+    step = np.hypot(*np.diff(xy, axis=0).T)
+    # 1.5 x the top speed covers the wheel noise; 1 mm covers rounding in a CSV
+    jump = step > 1.5 * MAX_SPEED_MM_S * np.abs(np.diff(t)) + 1.0
+    jump &= np.isfinite(np.diff(t))
+    if not jump.any():
+        return xy
+    cut = np.flatnonzero(jump) + 1
+    return np.insert(xy, cut, np.nan, axis=0)
 
 
 def _light_map(arena: Arena, step: float = 10.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -102,9 +131,11 @@ def draw_arena(ax: Any, arena: Arena, *, light_map: bool = False) -> None:
         ax.annotate("", tip, (x, y), arrowprops={"arrowstyle": "->", "color": "tab:purple"})
         ax.text(x, y - 18, lm.name, fontsize=7, color="tab:purple", ha="center")
     ax.set_aspect("equal")
+    # the frame holds the walls and the whole goal circle, which may reach past the walls
     pts = np.asarray(arena.boundary.points)
-    ax.set_xlim(pts[:, 0].min() - 20, pts[:, 0].max() + 20)
-    ax.set_ylim(pts[:, 1].min() - 20, pts[:, 1].max() + 20)
+    (gx, gy), gr = arena.goal_center, arena.goal_radius
+    ax.set_xlim(min(pts[:, 0].min(), gx - gr) - 20, max(pts[:, 0].max(), gx + gr) + 20)
+    ax.set_ylim(min(pts[:, 1].min(), gy - gr) - 20, max(pts[:, 1].max(), gy + gr) + 20)
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
 
@@ -122,16 +153,39 @@ def plot_arena(
     ``pose`` (x mm, y mm, theta rad) places the robot with its IR rays (default: the start
     pose, or the start region's centre); ``trajectory`` rows are (t, x, y, theta).
     """
+    fig = arena_figure(arena, trajectory=trajectory, pose=pose, light_map=light_map)
+    import matplotlib.pyplot as plt
+
+    out = Path(out)
+    try:
+        fig.savefig(out, bbox_inches="tight")
+    finally:
+        plt.close(fig)
+    return out
+
+
+def arena_figure(
+    arena: Arena,
+    *,
+    trajectory: np.ndarray | None = None,
+    pose: tuple[float, float, float] | None = None,
+    light_map: bool = True,
+) -> Any:
+    """The figure :func:`plot_arena` saves (a matplotlib Figure on the Agg backend; the
+    caller closes it), apart so that a test can measure where its parts landed."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 6.5), dpi=110)
+    # constrained layout keeps the title, the colour bar and the legend below inside the figure
+    fig, ax = plt.subplots(figsize=(8, 6.5), dpi=110, layout="constrained")
     draw_arena(ax, arena, light_map=light_map)
     if trajectory is not None and len(trajectory):
-        ax.plot(trajectory[:, 1], trajectory[:, 2], color="tab:red", lw=1, label="trajectory")
-        ax.plot(trajectory[-1, 1], trajectory[-1, 2], "x", color="tab:red")
+        xy = break_at_jumps(trajectory)
+        ax.plot(xy[:, 0], xy[:, 1], color="tab:red", lw=1, label="trajectory")
+        ax.plot(trajectory[-1, 1], trajectory[-1, 2], "x", color="tab:red", ls="",
+                label="trajectory end")  # fmt: skip
     if pose is None:
         if arena.start_pose is not None:
             sx, sy, sh = arena.start_pose
@@ -141,12 +195,13 @@ def plot_arena(
             assert r2 is not None
             pose = (sum(r2.x) / 2, sum(r2.y) / 2, math.radians(sum(r2.heading_deg) / 2))
     _draw_robot(ax, pose)
-    ax.set_title(f"arena {arena.name!r}: {arena.description}", fontsize=9)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=5, fontsize=7)
-    out = Path(out)
-    fig.savefig(out, bbox_inches="tight")
-    plt.close(fig)
-    return out
+    # a description is a sentence: wrapped, it stays over the axes instead of running under
+    # the colour bar and off the figure
+    title = f"arena {arena.name!r}" + (f": {arena.description}" if arena.description else "")
+    ax.set_title(textwrap.fill(title, 75), fontsize=9)
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=6, fontsize=7)
+    return fig
 
 
 def _draw_robot(ax: Any, pose: tuple[float, float, float]) -> None:

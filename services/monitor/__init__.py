@@ -3,6 +3,7 @@
 It subscribes to ``khepera/<id>/sensors``, ``state`` and ``events`` (every robot, or
 ``--robot-id``) and follows the liveliness tokens ``khepera/<id>/alive``, so robots may come and
 go; while nothing publishes it shows a "no robot" view.  It knows only the published messages.
+``q`` (when stdin is a terminal) or Ctrl-C quits the live dashboard.
 
 ``--once`` listens for ``--wait`` seconds, prints one plain-text snapshot and exits (over ssh,
 in a script).  ``--record FILE`` appends everything received as JSON Lines, one object a line:
@@ -13,12 +14,15 @@ in a script).  ``--record FILE`` appends everything received as JSON Lines, one 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+import select
 import signal
 import sys
 import threading
 import time
 from pathlib import Path
-from typing import IO, TYPE_CHECKING
+from typing import IO, TYPE_CHECKING, Any
 
 import msgspec
 
@@ -63,7 +67,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=None,
         metavar="SECONDS",
-        help="stop the live dashboard after this long (default: until Ctrl-C)",
+        help="stop the live dashboard after this long (default: until q or Ctrl-C)",
     )
     parser.add_argument(
         "--headless",
@@ -183,14 +187,97 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
+QUIT_KEYS = b"qQ"
+"""Keys that quit the live dashboard when stdin is a terminal (Ctrl-C always does)."""
+
+
 def _live(
     model: BusModel, where: str, stop: threading.Event, hz: float, duration: float | None
 ) -> None:
+    from rich.console import Group
     from rich.live import Live
+    from rich.text import Text
 
     period = 1.0 / max(0.2, hz)
     end = None if duration is None else time.monotonic() + duration
-    with Live(render_rich(model, where), auto_refresh=False, screen=False) as live:
-        while not stop.is_set() and (end is None or time.monotonic() < end):
-            live.update(render_rich(model, where), refresh=True)
-            stop.wait(period)
+    keys = _Keys.open()
+    hint = Text("q or Ctrl-C quits" if keys is not None else "Ctrl-C quits", style="dim")
+
+    def frame() -> Group:
+        return Group(render_rich(model, where), hint)
+
+    try:
+        with Live(frame(), auto_refresh=False, screen=False) as live:
+            while not stop.is_set() and (end is None or time.monotonic() < end):
+                live.update(frame(), refresh=True)
+                if keys is None:
+                    stop.wait(period)
+                elif keys.quit_pressed(period):
+                    break
+    finally:
+        if keys is not None:
+            keys.close()
+
+
+class _Keys:
+    """Single key presses from a terminal on stdin, for ``q`` to quit the dashboard.
+
+    The terminal is put in cbreak mode (keys arrive one at a time, unechoed, so they do not
+    scribble over the dashboard) with signals kept, so Ctrl-C still interrupts; its settings
+    are restored on close, whatever ended the dashboard.  Without a terminal on stdin (a
+    pipe, /dev/null, a systemd unit) there is nothing to read and the dashboard ignores keys.
+    """
+
+    def __init__(self, fd: int, saved: list[Any]) -> None:
+        self.fd: int | None = fd
+        self._tty = fd
+        self._saved = saved
+
+    @classmethod
+    def open(cls) -> _Keys | None:
+        try:
+            fd = sys.stdin.fileno()
+        except (AttributeError, OSError, ValueError):  # no stdin, or a test's fake one
+            return None
+        if not os.isatty(fd):
+            return None
+        # only in the foreground: a background job that changes its terminal is stopped
+        # (SIGTTOU), and the keys belong to the shell anyway; a terminal that is not this
+        # process's controlling one (ENOTTY here) has no job control to fear
+        try:
+            if os.tcgetpgrp(fd) != os.getpgrp():
+                return None
+        except OSError:
+            pass
+        import termios
+        import tty
+
+        try:
+            saved = termios.tcgetattr(fd)
+            tty.setcbreak(fd, termios.TCSANOW)
+        except termios.error:
+            return None
+        return cls(fd, saved)
+
+    def quit_pressed(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for keys; True when a quit key was among them."""
+        if self.fd is None:
+            time.sleep(timeout)
+            return False
+        ready, _, _ = select.select([self.fd], [], [], timeout)
+        if not ready:
+            return False
+        try:
+            data = os.read(self.fd, 64)
+        except OSError:
+            data = b""
+        if not data:  # the terminal went away: stop reading it, keep the dashboard
+            self.fd = None
+            return False
+        return any(k in QUIT_KEYS for k in data)
+
+    def close(self) -> None:
+        import termios
+
+        with contextlib.suppress(termios.error, OSError):  # the terminal may be gone
+            termios.tcsetattr(self._tty, termios.TCSADRAIN, self._saved)

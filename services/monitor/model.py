@@ -42,6 +42,10 @@ class RobotView:
     robot_id: str
     alive: bool = False
     alive_since: float | None = None
+    """Wall time the monitor saw its liveliness token appear (not the robot's start)."""
+    started_at: float | None = None
+    """Wall time its ``start`` event arrived: the robot's own start, known only to a monitor
+    that was running then (an event is not kept for later subscribers)."""
     left_at: float | None = None
     last_seen: float | None = None
     """Wall time (time.time) of its last message."""
@@ -133,6 +137,8 @@ class BusModel:
                 view._on_state(msg)
             elif isinstance(msg, messages.Event):
                 view.events.append(msg)
+                if msg.kind == "start":
+                    view.started_at = now
         return msg
 
     def liveliness(self, key: str, alive: bool, now: float | None = None) -> str | None:
@@ -149,7 +155,9 @@ class BusModel:
             if alive and not view.alive:
                 view.alive_since, view.left_at = now, None
             elif not alive and view.alive:
-                view.left_at = now
+                # a robot that comes back is a new run: its start is known only from its
+                # next start event
+                view.left_at, view.started_at = now, None
             view.alive = alive
         return robot_id
 

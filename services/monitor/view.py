@@ -33,6 +33,16 @@ def _clock(t: float) -> str:
     return _dt.datetime.fromtimestamp(t, _dt.UTC).strftime("%H:%M:%S")
 
 
+def _duration(seconds: float) -> str:
+    """``42 s``, ``12 min 5 s``, ``3 h 2 min``: a robot runs for hours."""
+    s = max(0, round(seconds))
+    if s < 60:
+        return f"{s} s"
+    if s < 3600:
+        return f"{s // 60} min {s % 60} s"
+    return f"{s // 3600} h {s % 3600 // 60} min"
+
+
 def _action(a: int) -> str:
     return ACTIONS[a] if 0 <= a < len(ACTIONS) else f"action {a}"
 
@@ -42,8 +52,14 @@ def _status(view: RobotView, now: float) -> str:
         if view.stale(now):
             ago = "never" if view.last_seen is None else f"{now - view.last_seen:.0f} s ago"
             return f"ALIVE, STALLED (last message {ago})"
-        since = "" if view.alive_since is None else f" for {now - view.alive_since:.0f} s"
-        return f"ALIVE{since}"
+        # how long it has run, counted from its start event when the monitor saw one; else
+        # only how long this monitor has seen it, and said so: a robot that was running
+        # before the monitor started may have run for hours
+        if view.started_at is not None:
+            return f"ALIVE, running for {_duration(now - view.started_at)}"
+        if view.alive_since is not None:
+            return f"ALIVE, seen for {_duration(now - view.alive_since)}"
+        return "ALIVE"
     if view.left_at is not None:
         return f"GONE since {_clock(view.left_at)} UTC"
     return "NO LIVELINESS TOKEN (messages only)"
