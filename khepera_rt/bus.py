@@ -83,20 +83,48 @@ def zenoh_config(bus: BusConfig, role: Role = "serve") -> zenoh.Config:
     return conf
 
 
-def open_session(bus: BusConfig, role: Role = "serve") -> zenoh.Session:
-    """Open a zenoh session for ``role`` (see :func:`zenoh_config`); :class:`BusError` if not."""
-    conf = zenoh_config(bus, role)
-    try:
-        return zenoh.open(conf)
-    except Exception as exc:
-        where = bus.zenoh_config or bus.endpoint
-        hint = (
-            " (is another serve or a zenoh router already listening there? choose another "
-            "with --set bus.endpoint=tcp/127.0.0.1:PORT or --zenoh-config)"
-            if role == "serve" and not bus.zenoh_config
-            else ""
-        )
-        raise BusError(f"cannot open the zenoh session on {where}: {exc}{hint}") from None
+BIND_RETRY_S = 3.0
+"""How long ``serve`` retries an endpoint that is still in use, seconds: right after a
+``kill -9`` of a previous serve the port can stay taken for a moment."""
+_BIND_RETRY_DELAY_S = 0.25
+
+
+def open_session(
+    bus: BusConfig, role: Role = "serve", *, retry_in_use_s: float = BIND_RETRY_S
+) -> zenoh.Session:
+    """Open a zenoh session for ``role`` (see :func:`zenoh_config`); :class:`BusError` if not.
+
+    ``serve`` retries for up to ``retry_in_use_s`` seconds while its listening endpoint is in
+    use, saying so once; then it gives up with the endpoint and what to do.
+    """
+    import time
+
+    where = bus.zenoh_config or bus.endpoint
+    deadline = time.monotonic() + retry_in_use_s
+    said = False
+    while True:
+        conf = zenoh_config(bus, role)
+        try:
+            return zenoh.open(conf)
+        except Exception as exc:
+            in_use = "Address already in use" in str(exc)
+            if role == "serve" and in_use and time.monotonic() < deadline:
+                if not said:
+                    log.warning(
+                        "%s is in use (a serve just killed?); retrying for up to %g s",
+                        where,
+                        retry_in_use_s,
+                    )
+                    said = True
+                time.sleep(_BIND_RETRY_DELAY_S)
+                continue
+            hint = (
+                " (is another serve or a zenoh router already listening there? choose another "
+                "with --set bus.endpoint=tcp/127.0.0.1:PORT or --zenoh-config)"
+                if role == "serve" and not bus.zenoh_config
+                else ""
+            )
+            raise BusError(f"cannot open the zenoh session on {where}: {exc}{hint}") from None
 
 
 class BusPublisher:

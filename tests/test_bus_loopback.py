@@ -107,12 +107,17 @@ def test_publisher_keys_liveliness_and_weights_on_demand(bus_config: BusConfig) 
     try:
         got, _sub = _collect(client, "testbot")
         assert _wait(lambda: bool(server.info.peers_zid()))
-        alive = [
-            str(r.ok.key_expr)
-            for r in client.liveliness().get("khepera/testbot/alive", timeout=5)
-            if r.ok
-        ]
-        assert alive == ["khepera/testbot/alive"]
+
+        def alive() -> list[str]:
+            return [
+                str(r.ok.key_expr)
+                for r in client.liveliness().get("khepera/testbot/alive", timeout=2)
+                if r.ok
+            ]
+
+        # the token reaches a peer that just connected a moment after the session does (seen
+        # failing under CPU load when asked once): ask until it answers, within a bound
+        assert _wait(lambda: alive() == ["khepera/testbot/alive"], seconds=10)
         # no snapshot yet: the query gets an error reply, not silence
         pub.serve_weights(lambda: pub.last_weights)
         # (the queryable may need a moment to propagate to the client)
