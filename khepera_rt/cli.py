@@ -12,6 +12,7 @@ import importlib
 import os
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 from khepera_rt import __version__
 
@@ -48,6 +49,17 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
+class _SubcommandParser(argparse.ArgumentParser):
+    """A subcommand's parser: it refuses an unknown flag itself, with its own usage line
+    (argparse leaves that to the top-level parser, which shows ``khepera-rt``'s usage)."""
+
+    def parse_known_args(self, args: Any = None, namespace: Any = None) -> tuple[Any, list[str]]:
+        parsed, extra = super().parse_known_args(args, namespace)
+        if extra:
+            self.error("unrecognized arguments: " + " ".join(extra))
+        return parsed, extra
+
+
 def build_parser(load_modules: Sequence[str] | None = None) -> argparse.ArgumentParser:
     """The parser; subcommand modules in ``load_modules`` get their arguments added."""
     parser = argparse.ArgumentParser(
@@ -56,7 +68,7 @@ def build_parser(load_modules: Sequence[str] | None = None) -> argparse.Argument
         "(On-line Profit Sharing with a State Partition Method).",
     )
     parser.add_argument("--version", action="version", version=f"khepera-rt {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_SubcommandParser)
     for name, (module_name, help_text) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
         if load_modules is not None and name in load_modules:

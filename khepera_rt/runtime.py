@@ -502,9 +502,12 @@ class ControlLoop:
         if decision.parted:
             self.partitions += 1
             if publishing:
-                self._event(
-                    "partition", f"state {decision.state} parted from {decision.base_state}"
-                )
+                # the new state is the last one added; it was parted off the base state of the
+                # previous state (decision.state is where the robot is now)
+                new = agent.n_states - 1
+                parents = getattr(agent, "parent", None)
+                origin = f" from state {parents[new]}" if parents is not None else ""
+                self._event("partition", f"state {new} parted{origin}")
         left, right = self.speeds[action]
         try:
             await client.set_speed(left, right)

@@ -9,7 +9,8 @@ Three ways to reach a robot, one loop:
 * ``--fast``: the simulator in-process on a virtual clock, as fast as the code runs.
 
 Settings come from one TOML file (``--config``; ``khepera-rt config`` prints every field with
-its unit and default), then ``--set section.field=value`` overrides, then the dedicated flags
+its unit and default), then ``--set section.field=value`` overrides (or one of the paper's
+Table 2 symbols, as ``experiment`` takes them: ``--set p=2``), then the dedicated flags
 (``--port``, ``--baud``, ``--seed``, ``--robot-id``, ``--arena``, ``--zenoh-config``).  A bad
 value names the field and why, and nothing starts.  Before a serial run the serial budget is
 checked: one tick's ``N``, ``O``, ``D`` and their replies must fit in the tick period at the
@@ -39,6 +40,7 @@ import sys
 import tempfile
 import threading
 import time
+import typing
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -59,7 +61,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="FIELD=VALUE",
         action="append",
         default=[],
-        help="override one config field, e.g. --set learner.vigilance=2.5 (repeatable)",
+        help="override one config field, e.g. --set learner.vigilance=2.5, or a Table 2 "
+        "symbol (p, tau, w0, N, c), e.g. --set p=2.5 (repeatable)",
     )
     parser.add_argument("--steps", type=int, metavar="N", help="stop after N ticks")
     parser.add_argument(
@@ -115,13 +118,19 @@ class UsageError(ValueError):
 
 def build_config(args: argparse.Namespace) -> Config:
     """The config of this run: the file, then ``--set``, then the dedicated flags."""
+    from khepera_rt.experiment import parse_override  # the paper's symbols, as experiment
+
     config = config_mod.load(args.config)
     overrides: dict[str, Any] = {}
     for text in args.set:
-        dotted, value = config_mod.parse_assignment(text)
+        dotted, value = parse_override(text)
         overrides[dotted] = value
+    if "serial.baud" in overrides:
+        _check_baud(overrides["serial.baud"], "--set")
     if overrides:
         config = config_mod.with_overrides(config, overrides, "--set")
+    if args.baud is not None:
+        _check_baud(args.baud, "--baud")
     flags: dict[str, tuple[str, Any]] = {
         "serial.port": ("--port", args.port),
         "serial.baud": ("--baud", args.baud),
@@ -134,6 +143,15 @@ def build_config(args: argparse.Namespace) -> Config:
         if value is not None:
             config = config_mod.with_overrides(config, {dotted: value}, flag)
     return config
+
+
+def _check_baud(value: Any, source: str) -> None:
+    """Refuse a line speed the config does not take, listing those it does."""
+    rates: tuple[int, ...] = typing.get_args(typing.get_type_hints(config_mod.SerialConfig)["baud"])
+    if value not in rates:
+        raise ConfigError(
+            f"{source}: serial.baud: expected one of {', '.join(map(str, rates))}, got {value}"
+        )
 
 
 def check_usage(args: argparse.Namespace, config: Config) -> None:
@@ -278,7 +296,7 @@ async def serve(config: Config, args: argparse.Namespace) -> int:
         loop.add_signal_handler(sig, on_signal, sig.name)
     try:
         try:
-            resume = await _open_bus_and_resume(config, args, res)
+            resume, resumed_from = await _open_bus_and_resume(config, args, res)
             control = await _connect(config, args, res, resume, stop, run_id)
         except StartError:
             raise
@@ -292,6 +310,8 @@ async def serve(config: Config, args: argparse.Namespace) -> int:
             )
         if resume is not None:
             control.publish_event("resumed", f"step {resume.step} of run {resume.run_id}")
+            with contextlib.suppress(OSError):  # stdout may be gone; the run goes on
+                print(f"resumed from {resumed_from} at step {resume.step}", flush=True)
         checkpoints = _Checkpointer(args, config, control)
         control.on_step = checkpoints.on_step if checkpoints.enabled else None
         status = _Status(args, control, res)
@@ -365,7 +385,9 @@ def _health(client: Any) -> dict[str, Any]:
 
 async def _open_bus_and_resume(
     config: Config, args: argparse.Namespace, res: _Resources
-) -> messages.WeightsSnapshot | None:
+) -> tuple[messages.WeightsSnapshot | None, str]:
+    """Open zenoh (unless ``--no-bus``) and load the ``--resume`` snapshot, with where it came
+    from (the checkpoint file, or ``zenoh``)."""
     if not args.no_bus:
         from khepera_rt import bus
 
@@ -375,19 +397,19 @@ async def _open_bus_and_resume(
             raise StartError(str(exc)) from None
         res.publisher = bus.BusPublisher(res.session, config.bus.robot_id)
     if not args.resume:
-        return None
+        return None, ""
     from khepera_rt import checkpoint
 
     try:
         if args.resume == "zenoh":
-            return await checkpoint.query_latest_async(res.session, config.bus.robot_id)
+            latest = await checkpoint.query_latest_async(res.session, config.bus.robot_id)
+            return latest, "zenoh (the checkpoint service)"
         snapshot, path, rejected = checkpoint.resolve(args.resume, config.bus.robot_id)
     except (checkpoint.CheckpointError, ValueError) as exc:
         raise StartError(f"--resume: {exc}") from None
     for bad in rejected:
         log.warning("skipped a bad checkpoint: %s", bad)
-    log.info("resuming from %s (step %d)", path, snapshot.step)
-    return snapshot
+    return snapshot, str(path)
 
 
 async def _connect(
