@@ -181,8 +181,18 @@ class ActionConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
         int, _doc("Both wheels for 'forward', pulses per 10 ms (8 mm/s a unit).", ge=1, le=127)
     ] = 8
     backward_speed: Annotated[
-        int, _doc("Both wheels for 'backward' (sent negated), pulses per 10 ms.", ge=1, le=127)
-    ] = 8
+        int,
+        _doc(
+            "Both wheels for 'backward' (sent negated), pulses per 10 ms.  2, a quarter of the "
+            "forward speed (1.6 mm a 0.1 s action), is calibrated on the paper's Random Search "
+            "(+140 at 5000 steps, seldom reaching the goal) with its room's ~60-step route: at "
+            "8 a random walk of the four actions has no drift, seldom comes near the lamp in "
+            "such a room (0.1-0.2 goals a run) and totals about 0 "
+            "(docs/results/calibration).",
+            ge=1,
+            le=127,
+        ),
+    ] = 2
     turn_speed: Annotated[
         int,
         _doc(
@@ -200,25 +210,47 @@ class ActionConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
 class RewardConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Reward detection from the readings (the paper's R(s,a), Section V)."""
 
-    goal_reward: Annotated[float, _doc("Reward when the robot reaches the goal.")] = 200.0
+    goal_reward: Annotated[
+        float,
+        _doc(
+            "Reward when the robot reaches the goal, weight units.",
+            ge=-MAX_ABS_REWARD,
+            le=MAX_ABS_REWARD,
+        ),
+    ] = 200.0
     obstacle_penalty: Annotated[
-        float, _doc("Reward on a tick that ends in contact or near-contact with an obstacle.")
+        float,
+        _doc(
+            "Reward on a tick that ends in contact or near-contact with an obstacle, weight units.",
+            ge=-MAX_ABS_REWARD,
+            le=MAX_ABS_REWARD,
+        ),
     ] = -5.0
     turn_penalty: Annotated[
-        float, _doc("Reward on a tick that continues a run of turns in place.")
+        float,
+        _doc(
+            "Reward on a tick that continues a run of turns in place, weight units.",
+            ge=-MAX_ABS_REWARD,
+            le=MAX_ABS_REWARD,
+        ),
     ] = -4.0
     goal_light_max: Annotated[
         int,
         _doc(
-            "Goal: the mean of the front light sensors (2, 3) at or below this reading "
-            "(lower is brighter; about 100 at 100 mm from a 50 W lamp), light units 0..512.",
+            "Goal: the goal_light_sensors' reading, combined by goal_light_combine (default: "
+            "the brightest of all 8), at or below this (lower is brighter; about 100 at 100 mm "
+            "facing a 50 W lamp), light units 0..512.",
             ge=0,
             le=512,
         ),
     ] = 100
     goal_light_sensors: Annotated[
-        tuple[int, ...],
-        _doc("Light sensor indices whose readings decide the goal (goal_light_combine)."),
+        tuple[Annotated[int, msgspec.Meta(ge=0, le=7)], ...],
+        _doc(
+            "Light sensor indices whose readings decide the goal (goal_light_combine): at "
+            "least one, each 0..7.",
+            min_length=1,
+        ),
     ] = (0, 1, 2, 3, 4, 5, 6, 7)
     obstacle_proximity_min: Annotated[
         int,

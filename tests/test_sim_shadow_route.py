@@ -103,14 +103,17 @@ radius = 100
 """
 
 
-@pytest.mark.parametrize("heading", [0, 180])
-def test_shortest_route_drives_straight_at_the_lamp(tmp_path: Path, heading: int) -> None:
+@pytest.mark.parametrize(("heading", "backward"), [(0, 2), (180, 2), (180, 8)])
+def test_shortest_route_drives_straight_at_the_lamp(
+    tmp_path: Path, heading: int, backward: int
+) -> None:
     path = tmp_path / "corridor.toml"
     path.write_text(OPEN.format(heading=heading))
     arena = load_arena(path)
-    actions, reward = ActionConfig(), RewardConfig()
-    step, _, turn = action_motion(actions)
-    assert step == pytest.approx(6.4) and math.degrees(turn) == pytest.approx(13.84, abs=0.01)
+    actions, reward = ActionConfig(backward_speed=backward), RewardConfig()
+    step, back, turn = action_motion(actions)
+    assert step == pytest.approx(6.4) and back == pytest.approx(0.8 * backward)
+    assert math.degrees(turn) == pytest.approx(13.84, abs=0.01)
     route = shortest_route(arena, arena.start_pose, actions, reward)  # type: ignore[arg-type]
     # Find by hand where the goal rule first holds driving straight at the lamp.
     robot = SimulatedKhepera(arena, noise=False)
@@ -123,9 +126,13 @@ def test_shortest_route_drives_straight_at_the_lamp(tmp_path: Path, heading: int
         n += 1
     if heading == 0:
         assert route.forward == route.actions == n
-    else:
-        # facing away: backing up is as fast, and the rear sensors read the lamp as well
+    elif backward == 8:
+        # facing away, backing up is as fast, and the rear sensors read the lamp as well
         assert route.forward == 0 and n - 1 <= route.actions <= n + 1
+    else:
+        # facing away with a slow reverse: turn round (180 degrees), then drive
+        turns = math.ceil(math.pi / turn - 1e-9)
+        assert route.forward == n and n + turns - 1 <= route.actions <= n + turns + 1
     # the start poses of a region: corners and centre at three headings
     assert len(start_poses(load_arena("default"))) == 15
 

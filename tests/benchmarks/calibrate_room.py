@@ -137,6 +137,13 @@ def main() -> int:
     parser.add_argument("--runs", type=int, default=20)
     parser.add_argument("--steps", type=int, default=5000)
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
+    parser.add_argument(
+        "--vary",
+        default="",
+        metavar="FIELD=V1,V2",
+        help="one more dimension of the variants, e.g. actions.backward_speed=8,4,2",
+    )
+    parser.add_argument("--no-readings", action="store_true", help="skip the readings table")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
 
@@ -145,12 +152,16 @@ def main() -> int:
     arenas = args.arena.split(",")
     scales = [float(s) for s in args.scales.split(",")]
     goal_lights = [int(g) for g in args.goal_light.split(",")]
+    vary_key, vary_values = "", [None]
+    if args.vary:
+        vary_key, raw = ex.parse_sweep(args.vary)
+        vary_values = list(raw)
     t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
     readings: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
         base_file = str(arena_path(arenas[0]))
-        for r in READINGS:
+        for r in [] if args.no_readings else READINGS:
             cfg = with_overrides(config, r, "reading")
             readings.append({**r, **random_search(base_file, cfg, args.runs, args.steps)})
             print("reading", readings[-1], flush=True)
@@ -158,13 +169,17 @@ def main() -> int:
             base = tomllib.loads(arena_path(name).read_text())
             f = Path(tmp) / f"{Path(name).stem}-x{s:g}.toml"
             f.write_text(to_toml(scaled(base, s)))
-            for g in goal_lights:
-                cfg = with_overrides(config, {"reward.goal_light_max": g}, "calibration")
+            for g, v in ((g, v) for g in goal_lights for v in vary_values):
+                extra: dict[str, Any] = {"reward.goal_light_max": g}
+                if vary_key:
+                    extra[vary_key] = v
+                cfg = with_overrides(config, extra, "calibration")
                 route = routes(str(f), cfg)
                 row = {
                     "arena": name,
                     "scale": s,
                     "goal_light_max": g,
+                    "vary": {vary_key: v} if vary_key else {},
                     "route_actions": route,
                     "route_median": statistics.median(route),
                     **random_search(str(f), cfg, args.runs, args.steps),
@@ -204,13 +219,14 @@ def main() -> int:
         f"{rc.obstacle_clear_below}; turning runs {rc.turn_rule}; goal: {rc.goal_light_combine} "
         f"of light sensors {list(rc.goal_light_sensors)})",
         "",
-        "| arena | scale | goal_light_max | route (actions, per start pose) | median "
-        "| Random total [95 % CI] | goals | obstacle pen. | turning pen. | (a) | (b) |",
-        "|---|---:|---:|---|---:|---:|---:|---:|---:|---|---|",
+        f"| arena | scale | goal_light_max | {vary_key or '-'} | route (actions, per start pose) "
+        "| median | Random total [95 % CI] | goals | obstacle pen. | turning pen. | (a) | (b) |",
+        "|---|---:|---:|---:|---|---:|---:|---:|---:|---:|---|---|",
     ]
     for r in rows:
         md.append(
             f"| {Path(r['arena']).stem} | {r['scale']:g} | {r['goal_light_max']} "
+            f"| {next(iter(r['vary'].values()), '-')} "
             f"| {min(r['route_actions'])}-{max(r['route_actions'])} | {r['route_median']:g} "
             f"| {r['total']:.1f} +- "
             f"{r['total_ci']:.1f} | {r['goals']:.2f} | {r['obstacle_penalties']:.1f} "
