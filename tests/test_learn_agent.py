@@ -253,3 +253,28 @@ def test_a_snapshot_naming_no_bit_generator_is_refused_without_side_effects():
     # the global numpy state was not reseeded
     np.testing.assert_array_equal(after["state"]["key"], before["state"]["key"])
     assert after["state"]["pos"] == before["state"]["pos"]
+
+
+def test_a_partition_moves_the_parting_rule_into_the_new_state():
+    # Section IV.B: after a partition "s_u" is the new state j'; the rule taken there, and its
+    # place in the trace, belong to j' so that later rewards credit j', not its parent.
+    cfg = LearnerConfig(method="partition", min_visits=0, vigilance=0.5)
+    agent = make_agent(cfg, np.random.default_rng(7))
+    rng = np.random.default_rng(8)
+    parted = None
+    for _ in range(4000):
+        prox = [int(v) for v in rng.choice([0, 500, 900], size=8)]
+        light = [int(rng.choice([100, 450]))] * 8
+        before = agent.n_states
+        d = agent.step(prox, light, 0.0)
+        if d.parted:
+            parted = (before, agent)
+            break
+    assert parted is not None, "no partition in 4000 random steps"
+    new = agent.n_states - 1
+    trace = agent.trace
+    assert trace[new].sum() > 0, "the parting rule's trace did not move to the new state"
+    parent = agent.parent[new]
+    # the parent keeps no trace for the action that was moved
+    moved = int(np.argmax(trace[new]))
+    assert trace[parent, moved] == 0.0

@@ -146,6 +146,9 @@ class Agent:
                         else None
                     )
                     self._ps.add_state(init)
+                    # "s_u" becomes the new state j' (Section IV.B): the rule just taken there
+                    # is the new state's, and so is its place in the trace
+                    self._ps.relabel(self._prev_state, new, self._prev_action)
         else:
             state = self._cur_state
         if self._learns:

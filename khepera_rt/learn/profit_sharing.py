@@ -178,6 +178,16 @@ class OnlineProfitSharing:
         else:
             self._e[state, action] += 1.0 / scale
 
+    def relabel(self, src: int, dst: int, action: int) -> None:
+        """The latest occurrence of rule ``(src, action)`` was state ``dst`` after all (a
+        partition): move its trace entry to ``(dst, action)``, so later rewards credit the
+        parted state's rule, not its parent's."""
+        n = self.n_actions
+        self._e[dst, action] += self._e[src, action]
+        self._e[src, action] = 0.0
+        if self._last_rule == src * n + action:
+            self._last_rule = dst * n + action
+
     def credit(self, reward: float) -> None:
         """Spread a reward back along the trace: ``w += reward * e``."""
         if reward != 0.0:
