@@ -436,9 +436,9 @@ class ControlLoop:
                 if late > self._lateness_max:
                     self._lateness_max = late
                 self._deadline = deadline
-                self.episode_steps += 1
                 reanchor = await self._tick(now, late)
                 self.steps += 1
+                self.episode_steps += 1
                 done += 1
                 if self.steps % weights_every == 0 and self.publisher.enabled:
                     # after the count: the snapshot is the state between this tick and the
@@ -531,9 +531,10 @@ class ControlLoop:
 
     async def _goal(self, readings: Any, reward: float, now: float, late: float) -> bool:
         self.goals += 1
-        # the goal tick ends the episode: counted in it, and the next tick starts a new one
-        self.last_episode_steps = self.episode_steps
-        self.episode_steps = 0
+        # the goal tick ends the episode and is counted in it; the count after this tick
+        # (run's "episode_steps += 1") then starts the next episode at 0
+        self.last_episode_steps = self.episode_steps + 1
+        self.episode_steps = -1
         self.agent.end_episode(reward)
         self.detector.reset()
         self.last_action = None

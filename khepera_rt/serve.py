@@ -601,7 +601,7 @@ class _Status:
         episode = "-" if c.last_episode_steps is None else str(c.last_episode_steps)
         return (
             f"step {c.steps}  reward {c.total_reward:g}  goals {c.goals} "
-            f"(last episode {episode} steps, this one {c.episode_steps})  "
+            f"(last episode {episode} steps, this one {max(0, c.episode_steps)})  "
             f"states entered {c.states_entered()} ({c.agent.n_parted} parted)  "
             f"late {stats.last * 1e3:.2f} ms (p99 {stats.p99 * 1e3:.2f}, missed {c.missed_ticks})"
             f"  link {link}, {faults} faults"
@@ -630,7 +630,9 @@ class _Status:
             "obstacle_penalties", "turn_penalties", "states_entered", "parted_states",
             "missed_ticks", "link_faults", "motors_stopped",
         )  # fmt: skip
-        text = ", ".join(f"{k.replace('_', ' ')} {summary[k]}" for k in keys)
+        text = ", ".join(
+            f"{k.replace('_', ' ')} {'-' if summary[k] is None else summary[k]}" for k in keys
+        )
         lat = (
             f"tick lateness median {summary['lateness_median_s'] * 1e3:.2f} ms, "
             f"p99 {summary['lateness_p99_s'] * 1e3:.2f} ms, "

@@ -328,3 +328,28 @@ async def test_a_real_robot_goal_stops_the_motors_and_waits_for_the_operator() -
     assert loop.goals >= 2 and loop.missed_ticks < 3
     stop.set()
     await asyncio.wait_for(task, 10)
+
+
+async def test_last_episode_length_is_the_ticks_between_goals() -> None:
+    # a goal rule loose enough that several episodes end within the run
+    config = with_overrides(
+        Config(), {"runtime.seed": 3, "reward.goal_light_max": 420}, "test"
+    )
+    loop, _fw = await runtime.build_fast_loop(config)
+    goal_steps: list[int] = []
+    lengths: list[int | None] = []
+
+    def on_step(step: int) -> None:
+        if loop.goals != len(goal_steps):
+            goal_steps.append(step)
+            lengths.append(loop.last_episode_steps)
+        assert loop.episode_steps >= 0
+
+    loop.on_step = on_step
+    await loop.run(steps=800)
+    await loop.shutdown("test done")
+    assert len(goal_steps) >= 3
+    # an episode counts its ticks, the goal's included: the first from step 1
+    assert lengths[0] == goal_steps[0]
+    assert lengths[1:] == [b - a for a, b in itertools.pairwise(goal_steps)]
+    assert loop.episode_steps == 800 - goal_steps[-1]
