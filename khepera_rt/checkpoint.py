@@ -48,6 +48,7 @@ from typing import TYPE_CHECKING
 
 import msgspec
 
+from khepera_rt import config as config_mod
 from khepera_rt import messages
 from khepera_rt.messages import LearnerState, WeightsSnapshot
 
@@ -69,9 +70,10 @@ MAX_STEP = 10**9 - 1
 """Most ticks a checkpoint may count.  A run makes fewer than 10^9: that is 3.2 years of ticks
 at the paper's 0.1 s, or about two days of ``serve --fast`` without a stop.  A larger step is
 forged or corrupt (and its file name would not sort: names carry 12 digits of step)."""
-MAX_ABS_REWARD = 1e6
+MAX_ABS_REWARD = config_mod.MAX_ABS_REWARD
 """Largest magnitude of a reward or of the initial weight w0 (the paper's are 200, -5, -4 and
-50; ``serve`` refuses a config beyond it).  The weight and reward bounds derive from it:
+50; the config refuses a value beyond it, from the same constant).  The weight and reward
+bounds derive from it:
 
 * ``|total_reward| <= MAX_ABS_REWARD * step`` (one reward a tick);
 * ``|w(s,a)| <= |w0| + MAX_ABS_REWARD * E * step``: weights start at w0 (a parted state at its

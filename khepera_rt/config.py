@@ -32,9 +32,9 @@ Method = Literal["random", "profit_sharing", "partition"]
 
 
 MAX_ABS_REWARD = 1e6
-"""Largest magnitude of a reward and of the initial weight w0, weight units: the same bound as
-``khepera_rt.checkpoint.MAX_ABS_REWARD``, whose weight bounds derive from it, so that a legal
-config never makes weights every checkpoint refuses as absurd."""
+"""Largest magnitude of a reward and of the initial weight w0, weight units.  The checkpoint
+bounds on weights derive from it (``khepera_rt.checkpoint.MAX_ABS_REWARD`` is this constant),
+so that a legal config never makes weights every checkpoint refuses as absurd."""
 COUNT_MAX = 1_000_000
 """Largest tick or action count a field may give (28 hours of 0.1 s ticks)."""
 VISITS_MAX = 1_000_000_000
@@ -582,6 +582,30 @@ def parse_assignment(text: str) -> tuple[str, Any]:
     return key.strip(), value
 
 
+PAPER_SYMBOLS = {
+    "p": "learner.vigilance",
+    "tau": "learner.tau",
+    "w0": "learner.w0",
+    "N": "learner.min_visits",
+    "c": "learner.history_length",
+}
+"""The paper's Table 2 symbols, which ``--set`` (serve and experiment) and ``--sweep`` take."""
+
+
+def config_key(name: str) -> str:
+    """A dotted config field from a field path, a bare learner field or a Table 2 symbol."""
+    name = name.strip()
+    if name in PAPER_SYMBOLS:
+        return PAPER_SYMBOLS[name]
+    return name if "." in name else f"learner.{name}"
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``--set`` text (``p=2.5``, ``learner.tau=5``) -> (dotted field, value)."""
+    key, value = parse_assignment(text)
+    return config_key(key), value
+
+
 _MISSING = object()
 
 
@@ -593,11 +617,31 @@ def _readable(exc: msgspec.ValidationError, data: Any = _MISSING) -> str:
     if sep:
         path = where.rstrip("`").removeprefix("$").lstrip(".")
         value = _lookup(data, path)
-        if ", got " not in message and isinstance(value, int | float | str | list | tuple):
+        enum = message.startswith("Invalid enum value")  # it names the value already
+        shown_type = isinstance(value, int | float | str | list | tuple)
+        if ", got " not in message and not enum and shown_type:
             shown = _number(value) if isinstance(value, int | float) else _toml_value(value)
             message = f"{message}, got {shown}"
+        allowed = _allowed_values(path)
+        if enum and allowed:
+            message += f" (expected one of {', '.join(map(str, allowed))})"
         return f"{path}: {message}"
     return text
+
+
+def _allowed_values(path: str) -> tuple[Any, ...]:
+    """The values a ``Literal`` field at ``section.field`` takes (empty for any other)."""
+    import typing
+
+    node: Any = Config
+    for part in path.split("."):
+        hints = typing.get_type_hints(node, include_extras=True) if isinstance(node, type) else {}
+        if part not in hints:
+            return ()
+        node = hints[part]
+        if typing.get_origin(node) is Annotated:
+            node = typing.get_args(node)[0]
+    return typing.get_args(node) if typing.get_origin(node) is Literal else ()
 
 
 def _lookup(data: Any, path: str) -> Any:

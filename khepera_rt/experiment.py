@@ -43,7 +43,9 @@ import numpy as np
 
 from khepera_rt import __version__
 from khepera_rt import config as config_mod
-from khepera_rt.config import Config
+from khepera_rt.config import PAPER_SYMBOLS, Config, config_key, parse_override
+
+__all__ = ["PAPER_SYMBOLS", "config_key", "parse_override"]  # re-exported: --set and --sweep
 
 METHODS: tuple[str, ...] = ("random", "profit_sharing", "partition")
 METHOD_LABELS = {
@@ -55,30 +57,6 @@ PAPER_TABLE3 = {"random": 140.0, "profit_sharing": 2930.0, "partition": 3320.0}
 """Total reward at 5000 steps, mean of 20 runs (paper Table 3)."""
 PAPER_TABLE4 = {1000: 1.8, 2000: 10.7, 3000: 14.1, 4000: 15.2, 5000: 16.0}
 """Parted states at each 1000 steps, mean of 20 runs (paper Table 4); converges near 18.3."""
-PAPER_SYMBOLS = {
-    "p": "learner.vigilance",
-    "tau": "learner.tau",
-    "w0": "learner.w0",
-    "N": "learner.min_visits",
-    "c": "learner.history_length",
-}
-"""The paper's Table 2 symbols, accepted by ``--set`` and ``--sweep``."""
-
-
-def config_key(name: str) -> str:
-    """A dotted config field from a field path, a bare learner field or a Table 2 symbol."""
-    name = name.strip()
-    if name in PAPER_SYMBOLS:
-        return PAPER_SYMBOLS[name]
-    return name if "." in name else f"learner.{name}"
-
-
-def parse_override(text: str) -> tuple[str, Any]:
-    """``--set`` text (``p=2.5``, ``learner.tau=5``) -> (dotted field, value)."""
-    key, value = config_mod.parse_assignment(text)
-    return config_key(key), value
-
-
 # Student's t 0.975 quantiles for 1..30 degrees of freedom (standard tables).
 _T975 = (
     12.706,
@@ -447,7 +425,7 @@ def results_markdown(
         f"## Table 3: total reward at {steps} steps",
         "",
         f"| method | total reward mean | sd | 95 % CI | paper{paper_note} "
-        "| goals mean [95 % CI] | obstacle ticks mean |",
+        "| goals mean [95 % CI] | contact ticks mean |",
         "|---|---:|---:|---|---:|---|---:|",
     ]
     for method in spec.methods:
@@ -499,7 +477,7 @@ def results_markdown(
     blocks = _checkpoints(steps)
     lines += [
         "",
-        "## Goals per block of steps (mean a run [95 % CI])",
+        "## Goals per block of steps (mean a run)",
         "",
         "| method | " + " | ".join(
             f"{a}-{b}" for a, b in zip([0, *blocks[:-1]], blocks, strict=True)
@@ -544,8 +522,9 @@ def results_markdown(
         lines.append(f"| {c} | " + " | ".join(cells) + " |")
     lines += [
         "",
-        "Goals and obstacle ticks are counts of ticks on which the goal rule (+200) and the "
-        "obstacle rule (-5) held; the paper's total reward 2930 is about 15 goals.",
+        "Contact ticks count the ticks on which a proximity reading was at the obstacle "
+        "threshold, penalised or not (see the reward readings above); the paper's total reward "
+        "2930 is about 15 goals.",
     ]
     return "\n".join(lines) + "\n"
 

@@ -40,7 +40,6 @@ import sys
 import tempfile
 import threading
 import time
-import typing
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -118,19 +117,13 @@ class UsageError(ValueError):
 
 def build_config(args: argparse.Namespace) -> Config:
     """The config of this run: the file, then ``--set``, then the dedicated flags."""
-    from khepera_rt.experiment import parse_override  # the paper's symbols, as experiment
-
     config = config_mod.load(args.config)
     overrides: dict[str, Any] = {}
     for text in args.set:
-        dotted, value = parse_override(text)
+        dotted, value = config_mod.parse_override(text)  # the paper's symbols too, as experiment
         overrides[dotted] = value
-    if "serial.baud" in overrides:
-        _check_baud(overrides["serial.baud"], "--set")
     if overrides:
         config = config_mod.with_overrides(config, overrides, "--set")
-    if args.baud is not None:
-        _check_baud(args.baud, "--baud")
     flags: dict[str, tuple[str, Any]] = {
         "serial.port": ("--port", args.port),
         "serial.baud": ("--baud", args.baud),
@@ -143,15 +136,6 @@ def build_config(args: argparse.Namespace) -> Config:
         if value is not None:
             config = config_mod.with_overrides(config, {dotted: value}, flag)
     return config
-
-
-def _check_baud(value: Any, source: str) -> None:
-    """Refuse a line speed the config does not take, listing those it does."""
-    rates: tuple[int, ...] = typing.get_args(typing.get_type_hints(config_mod.SerialConfig)["baud"])
-    if value not in rates:
-        raise ConfigError(
-            f"{source}: serial.baud: expected one of {', '.join(map(str, rates))}, got {value}"
-        )
 
 
 def check_usage(args: argparse.Namespace, config: Config) -> None:

@@ -4,15 +4,25 @@ After every action the runtime reads the sensors and asks :meth:`RewardDetector.
 that action earned.  The rules (Section V of the paper; every threshold in
 :class:`~khepera_rt.config.RewardConfig`, section ``[reward]``):
 
-* **goal** (``goal_reward``, +200): the mean of the light sensors ``goal_light_sensors``
-  (default the two front ones, 2 and 3) is at or below ``goal_light_max`` (default 100:
-  lower is brighter, about 100 at 100 mm from a 50 W lamp).  The episode ends.
-* **obstacle** (``obstacle_penalty``, -5): the largest proximity reading is at or above
-  ``obstacle_proximity_min`` (default 1000: about 10 mm from white paper, contact or
-  near-contact).
-* **turning in place** (``turn_penalty``, -4): the last action was a turn (right or left,
-  in either order: both keep the robot on the spot) that makes the run of consecutive turn
-  actions longer than ``turn_run_length`` (default 8, i.e. 0.8 s at the paper's 0.1 s tick).
+The paper gives only words for each case, so each has readings to choose from (the defaults
+are the ones calibrated on the paper's Random Search, ``docs/results/calibration/``):
+
+* **goal** (``goal_reward``, +200), "reaches the goal area": the ``goal_light_sensors``
+  (default all 8) combined by ``goal_light_combine`` - ``"min"`` (default: the brightest
+  sensor, so the robot is near the lamp whatever its heading) or ``"mean"`` (with sensors 2
+  and 3: the robot faces the lamp) - read at or below ``goal_light_max`` (default 100; lower
+  is brighter, about 100 at 100 mm facing a 50 W lamp).  The episode ends.
+* **obstacle** (``obstacle_penalty``, -5), "access or crush to the obstacle": a contact is a
+  proximity reading at or above ``obstacle_proximity_min`` (default 1000, about 10 mm from
+  white paper).  ``obstacle_rule``: ``"onset"`` (default) penalises a contact once, when it
+  begins, and the contact lasts until every reading is below ``obstacle_clear_below`` (the
+  robot got clear); ``"tick"`` penalises every tick in contact; ``"access_or_crush"`` is the
+  onset plus every tick whose action drives further into the contact (forward with a front
+  sensor, backward with a rear one at the contact level).
+* **turning in place** (``turn_penalty``, -4), "keep turning at the same place": the last
+  action was a turn that makes the run of turns longer than ``turn_run_length`` (default 8,
+  i.e. 0.8 s at the paper's 0.1 s tick).  ``turn_rule``: ``"same_direction"`` (default) counts
+  turns in one direction, so the other turn starts a new run; ``"either"`` counts both.
   Every further turn of the run is penalised again; any other action ends the run, and so
   does a tick without an action (``last_action=None``: the first tick, or one after a lost
   tick when the motors were stopped).
@@ -33,8 +43,8 @@ After a goal the robot is put back at the start:
   goal event, and waits for the operator to carry the robot back to the start and confirm;
   then learning goes on.
 
-Either way the runtime calls :meth:`RewardDetector.reset` so a run of turns does not carry
-over into the new episode.
+Either way the runtime calls :meth:`RewardDetector.reset` so neither a run of turns nor a
+contact carries over into the new episode.
 """
 
 from __future__ import annotations
@@ -132,7 +142,8 @@ class RewardDetector:
         light = [readings.light[i] for i in self._goal_sensors]
         bright = min(light) if self._goal_min else sum(light) / len(light)
         goal = bright <= cfg.goal_light_max
-        collision = max(readings.proximity) >= cfg.obstacle_proximity_min
+        nearest = max(readings.proximity)
+        collision = nearest >= cfg.obstacle_proximity_min
         # "access or crush to the obstacle": with the onset reading one penalty per contact,
         # on the tick it begins; the contact lasts until every reading is below
         # obstacle_clear_below (the robot got clear), so a robot jittering at the threshold
@@ -145,7 +156,7 @@ class RewardDetector:
                 obstacle = _drives_into(readings.proximity, last_action, cfg.obstacle_proximity_min)
             if collision:
                 self._in_contact = True
-            elif max(readings.proximity) < cfg.obstacle_clear_below:
+            elif nearest < cfg.obstacle_clear_below:
                 self._in_contact = False
         else:
             obstacle = collision
@@ -183,7 +194,7 @@ class RewardDetector:
         A state written before the two readings existed (only ``turn_run``) is accepted: the
         turn direction is then unknown (-1) and the robot taken as not in contact.
         """
-        expected = "{'turn_run': int, 'turn_action': -1..3, 'in_contact': bool}"
+        expected = "{'turn_run': int, 'turn_action': -1, 2 or 3, 'in_contact': bool}"
         if not isinstance(state, dict) or "turn_run" not in state or not set(state) <= {
             "turn_run", "turn_action", "in_contact"
         }:

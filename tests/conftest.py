@@ -28,6 +28,18 @@ def free_port() -> int:
 
 
 @pytest.fixture
+def peer() -> Iterator[tuple[object, str]]:
+    """A zenoh peer session listening on a free loopback port, and that endpoint."""
+    import zenoh
+    from test_checkpoint_helpers import zenoh_config
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    session = zenoh.open(zenoh_config(endpoint, listen=True))  # type: ignore[arg-type]
+    yield session, endpoint
+    session.close()
+
+
+@pytest.fixture
 def loopback_port() -> int:
     return free_port()
 

@@ -8,7 +8,6 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -16,7 +15,7 @@ import zenoh
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from test_checkpoint_helpers import free_port, make_snapshot, zenoh_config
+from test_checkpoint_helpers import make_snapshot
 
 from khepera_rt import checkpoint as ck
 from khepera_rt import messages
@@ -78,14 +77,6 @@ def wait_for(condition: object, timeout: float = 10.0, what: str = "condition") 
             return
         time.sleep(0.05)
     raise AssertionError(f"timed out waiting for {what}")
-
-
-@pytest.fixture
-def peer() -> Iterator[tuple[zenoh.Session, str]]:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    session = zenoh.open(zenoh_config(endpoint, listen=True))
-    yield session, endpoint
-    session.close()
 
 
 def _matching(pub: zenoh.Publisher) -> bool:

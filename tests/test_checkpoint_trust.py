@@ -15,7 +15,6 @@ import logging
 import struct
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 import msgspec
@@ -24,7 +23,7 @@ import zenoh
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from test_checkpoint_helpers import free_port, make_snapshot, zenoh_config
+from test_checkpoint_helpers import make_snapshot, zenoh_config
 from test_checkpoint_service import Proc, _matching, wait_for
 
 from khepera_rt import checkpoint as ck
@@ -158,14 +157,6 @@ def test_serve_refuses_rewards_its_checkpoints_could_not_hold() -> None:
 
 
 # --------------------------------------------------------------------------- zenoh helpers
-
-
-@pytest.fixture
-def peer() -> Iterator[tuple[zenoh.Session, str]]:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    session = zenoh.open(zenoh_config(endpoint, listen=True))
-    yield session, endpoint
-    session.close()
 
 
 class Rogue:

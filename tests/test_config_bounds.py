@@ -19,6 +19,7 @@ from typing import Any
 
 import msgspec
 import pytest
+from test_sim_arena import GOOD as ARENA_GOOD
 
 from khepera_rt import checkpoint as ck
 from khepera_rt import config as cfg
@@ -165,7 +166,6 @@ def test_every_default_is_inside_its_range() -> None:
 
 def test_reward_and_w0_bounds_are_the_checkpoints() -> None:
     # a legal config can never make weights that every checkpoint refuses as absurd
-    assert cfg.MAX_ABS_REWARD == ck.MAX_ABS_REWARD
     for name in ("learner.w0", "reward.goal_reward", "reward.obstacle_penalty",
                  "reward.turn_penalty"):  # fmt: skip
         r = cfg.numeric_ranges()[name]
@@ -216,24 +216,12 @@ def test_the_sim_arena_comment_names_every_shipped_arena() -> None:
 
 # --------------------------------------------------------------------------- arenas
 
-GOOD = """
-name = "box"
-[boundary]
-points = [[0, 0], [400, 0], [400, 300], [0, 300], [0, 0]]
-[[obstacle]]
-name = "post"
-points = [[190, 140], [210, 140], [210, 160], [190, 160], [190, 140]]
-[lamp]
-position = [350, 250]
-[start]
-pose = [60, 60, 0]
-[goal]
-center = [350, 250]
-radius = 100
+GOOD = ARENA_GOOD + """
 [[landmark]]
 name = "corner"
 pose = [60, 240, 90]
 """
+"""test_sim_arena's good arena, with a landmark (its pose has bounds of its own)."""
 
 HUGE_BOX = "[[-1e300, -1e300], [1e300, -1e300], [1e300, 1e300], [-1e300, 1e300], [-1e300, -1e300]]"
 
@@ -311,3 +299,19 @@ def test_arena_numbers_at_their_documented_bounds_are_accepted(tmp_path: Path) -
     assert arena.start_pose == (60.0, 60.0, -h) and arena.boundary.points[2] == (c, c)
     for name in shipped_arenas():
         load_arena(name)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "listed"),
+    [
+        ("serial.baud", 12345, "9600, 19200, 38400, 57600, 115200"),
+        ("reward.obstacle_rule", "sometimes", "onset, tick, access_or_crush"),
+    ],
+)
+def test_a_value_outside_a_choice_lists_the_choices(field: str, value: object, listed: str) -> None:
+    # wherever the value comes from (file, --set, a flag), the error says what is allowed
+    section, name = field.split(".")
+    with pytest.raises(cfg.ConfigError) as err:
+        cfg.from_mapping({section: {name: value}}, "f.toml")
+    assert f"{field}: Invalid enum value" in str(err.value)
+    assert f"(expected one of {listed})" in str(err.value)

@@ -91,12 +91,18 @@ def test_end_episode_credits_resets_trace_and_makes_no_transition():
     assert agent.episodes == 1
 
 
-def test_trace_cut_at_goal_keeps_the_trace_over_a_penalty():
-    agent = make_agent(LearnerConfig(method="profit_sharing"), np.random.default_rng(5))
-    agent.step(*QUIET, 0.0)
-    before = agent.trace.sum()
-    agent.step(*QUIET, -5.0)  # a penalty does not end the episode: the trace only decays
-    assert agent.trace.sum() >= 0.9 * before
+@pytest.mark.parametrize(("cut", "kept"), [("goal", True), ("reward", False)])
+def test_a_penalty_ends_the_episode_only_when_the_trace_is_cut_at_every_reward(cut, kept):
+    agent = make_agent(
+        LearnerConfig(method="profit_sharing", trace_cut=cut), np.random.default_rng(5)
+    )
+    agent.step(*QUIET, 0.0)  # a rule of one state
+    other = ([900] * 8, [450] * 8)  # another state: the next rule differs from the first
+    agent.step(*other, -5.0)  # the first rule's penalty arrives; a second rule is marked
+    trace = agent.trace
+    # goal-only cut: the first rule stays in the trace (decayed once) beside the second
+    assert (trace > 0).sum() == (2 if kept else 1)
+    assert trace.sum() == pytest.approx(1.9 if kept else 1.0)
 
 
 def test_trace_cut_at_reward_credits_a_penalty_to_the_rules_since_the_last_reward():
@@ -261,16 +267,12 @@ def test_a_partition_moves_the_parting_rule_into_the_new_state():
     cfg = LearnerConfig(method="partition", min_visits=0, vigilance=0.5)
     agent = make_agent(cfg, np.random.default_rng(7))
     rng = np.random.default_rng(8)
-    parted = None
     for _ in range(4000):
         prox = [int(v) for v in rng.choice([0, 500, 900], size=8)]
         light = [int(rng.choice([100, 450]))] * 8
-        before = agent.n_states
-        d = agent.step(prox, light, 0.0)
-        if d.parted:
-            parted = (before, agent)
+        if agent.step(prox, light, 0.0).parted:
             break
-    assert parted is not None, "no partition in 4000 random steps"
+    assert agent.n_parted == 1, "no partition in 4000 random steps"
     new = agent.n_states - 1
     trace = agent.trace
     assert trace[new].sum() > 0, "the parting rule's trace did not move to the new state"

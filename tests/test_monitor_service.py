@@ -7,15 +7,13 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
-import pytest
 import zenoh
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from test_checkpoint_helpers import free_port, zenoh_config
+from test_checkpoint_helpers import free_port
 
 from khepera_rt import messages
 from services.monitor.model import BusModel
@@ -91,14 +89,6 @@ def test_model_growth_table_liveliness_and_bad_input() -> None:
     late.ingest("k", messages.encode(_state("r1", 5, 0)))  # not the chosen robot
     assert [(g.step, g.partial) for g in late.robots["r2"].growth] == [(2000, True)]
     assert set(late.robots) == {"r2"}
-
-
-@pytest.fixture
-def peer() -> Iterator[tuple[zenoh.Session, str]]:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    session = zenoh.open(zenoh_config(endpoint, listen=True))
-    yield session, endpoint
-    session.close()
 
 
 class Robot:

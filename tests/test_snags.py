@@ -30,7 +30,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 
 import zenoh
-from test_checkpoint_helpers import free_port, zenoh_config
+from test_checkpoint_helpers import free_port
 from test_monitor_service import Robot, _state
 
 from khepera_rt import messages, schemas
@@ -187,14 +187,6 @@ def test_alive_counts_from_the_start_event_or_says_seen_for() -> None:
     m.liveliness("khepera/r1/alive", True, now=4001.0)
     m.ingest("khepera/r1/state", messages.encode(_state("r1", 10, 3)), now=4002.0)
     assert "== r1  ALIVE, seen for 2 s" in render_text(m, "test", now=4003.0)
-
-
-@pytest.fixture
-def peer() -> Iterator[tuple[zenoh.Session, str]]:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    session = zenoh.open(zenoh_config(endpoint, listen=True))
-    yield session, endpoint
-    session.close()
 
 
 def test_a_robot_running_before_the_monitor_is_seen_for(peer: tuple[zenoh.Session, str]) -> None:
