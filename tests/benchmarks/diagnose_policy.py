@@ -9,7 +9,10 @@ experiment's fast loop and seeds, and reports per run and on average:
 * the ticks spent in the two "nothing near" states, 0 (lamp ahead) and 81 (lamp not ahead);
 * the learned policy there at the end: Eq. 1's probability of each action in states 0 and 81;
 * before the first goal: the tick of the first goal, and for the runs without one yet at
-  steps 1000, 2000 and 3000, the 40 mm cells visited in the last 1000 ticks and P(forward | 81).
+  steps 1000, 2000 and 3000, the 40 mm cells visited in the last 1000 ticks and P(forward | 81);
+* where the credit goes (learning methods): the weight change ``r * e`` that each kind of
+  reward (goal, obstacle, turning) gave the four actions of states 0 and 81, a run on average,
+  and its share of all that kind's credit.
 
 It never changes what it measures: the loop, the learner and the seeds are the experiment's.
 
@@ -43,6 +46,7 @@ CELL_MM = 40.0
 EARLY_STEPS = (1000, 2000, 3000)
 HIDDEN_EVERY = 10
 """Test one state-81 tick in this many for a hidden lamp (24 model evaluations each)."""
+CREDIT_KINDS = ("goal", "obstacle", "turning")
 LAMP_AHEAD, LAMP_NOT_AHEAD = 0, 81
 """Table 1 states with every proximity pair below 400: y = [0, 0, 0, 0, y5]."""
 NEAR_EDGE = 400
@@ -63,6 +67,21 @@ async def _diagnose(spec: experiment.RunSpec) -> dict[str, Any]:
         return decision
 
     agent.step = step  # type: ignore[method-assign]
+    credit_by_kind = {kind: np.zeros((2, 4)) for kind in CREDIT_KINDS}
+    credit_total = dict.fromkeys(CREDIT_KINDS, 0.0)
+    ps = agent._ps
+    credit_ps = ps.credit
+
+    def credit(reward: float) -> None:
+        # the weight change this reward makes is reward * trace (On-line PS's update)
+        kind = ("goal" if reward > 0 else
+                "obstacle" if reward == config.reward.obstacle_penalty else "turning")  # fmt: skip
+        trace = ps.trace
+        credit_by_kind[kind] += reward * trace[[LAMP_AHEAD, LAMP_NOT_AHEAD]]
+        credit_total[kind] += reward * float(trace.sum())
+        credit_ps(reward)
+
+    ps.credit = credit  # type: ignore[method-assign]
     counts: Counter[str] = Counter()
     goal_rules: Counter[str] = Counter()
     goals_seen = 0
@@ -115,6 +134,8 @@ async def _diagnose(spec: experiment.RunSpec) -> dict[str, Any]:
         "goal_rules": dict(goal_rules),
         "first_goal": first_goal,
         "early": early,
+        "credit": {k: v.tolist() for k, v in credit_by_kind.items()},
+        "credit_total": credit_total,
     }
 
 
@@ -138,6 +159,10 @@ def _mean(xs: list[int]) -> str:
 
 def _fmt_p(p: list[float]) -> str:
     return " ".join(f"{x:.2f}" for x in p)
+
+
+def _fmt_w(w: Any) -> str:
+    return " ".join(f"{x:+6.1f}" for x in w)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -224,6 +249,15 @@ def main(argv: list[str] | None = None) -> int:
             )
     shares = ", ".join(f"{k} {v / max(total_goals, 1):.0%}" for k, v in rules.most_common(8))
     print(f"rules that reached the goal (base state:action, share of goals): {shares}")
+    if args.method != "random":
+        print("credit a run (weight change r * e) by reward kind, to forward backward turn_right "
+              "turn_left:")  # fmt: skip
+        for kind in CREDIT_KINDS:
+            per = np.mean([r["credit"][kind] for r in rows], axis=0)
+            total = statistics.mean(r["credit_total"][kind] for r in rows)
+            share = per.sum() / total if total else 0.0
+            print(f"  {kind:8s} all states {total:+8.1f}; state 0 {_fmt_w(per[0])}; state 81 "
+                  f"{_fmt_w(per[1])} (0 and 81: {share:.0%} of it)")
     return 0
 
 
