@@ -13,7 +13,8 @@ kind                   what came back
 ``protocol_error``     ``z,Protocol error`` (the robot refused the arguments)
 ``command_not_found``  ``Command not found`` (the robot did not know the letter)
 ``banner``             the reset banner in mid-run (the robot rebooted; its motors stopped)
-``timeout``            no complete reply within ``reply_timeout`` (:class:`ReplyTimeout`)
+``timeout``            no complete reply within ``reply_timeout`` (:class:`ReplyTimeout`); what
+                       has come when the client looks counts, even if it looks late
 ``closed``             the device vanished or is not open (:class:`LinkClosed`)
 ``out_of_range``       a reading outside its sensor range (proximity 0..1023, light 0..512)
 ``implausible``        a reading that failed the plausibility check twice (see below)
@@ -499,6 +500,7 @@ class RobotClient:
             raise self._failed(exc) from None
         loop = asyncio.get_running_loop()
         deadline = loop.time() + self.reply_timeout
+        looked_late = False
         replies: list[Reply] = []
         while len(replies) < len(expected):
             while self._events and len(replies) < len(expected):
@@ -515,12 +517,18 @@ class RobotClient:
             if len(replies) == len(expected):
                 break
             remaining = deadline - loop.time()
-            data = b""
-            if remaining > 0:
-                try:
-                    data = await self.transport.read(remaining)
-                except LinkError as exc:
-                    raise self._failed(exc) from None
+            if remaining <= 0:
+                # Past the deadline the transport gets one more look, without waiting: a reply
+                # that is here when this host looks (late: it was descheduled, or its loop was
+                # busy) was not late itself, and calling it a timeout made results depend on
+                # the machine's load.  One look only, so a stream of bytes cannot hold it.
+                if looked_late:
+                    raise self._failed(self._timed_out(expected[len(replies) :]))
+                looked_late, remaining = True, 0.0
+            try:
+                data = await self.transport.read(remaining)
+            except LinkError as exc:
+                raise self._failed(exc) from None
             if not data:
                 raise self._failed(self._timed_out(expected[len(replies) :]))
             self._events.extend(self._codec.receive(data))
