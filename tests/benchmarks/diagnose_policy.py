@@ -10,6 +10,11 @@ experiment's fast loop and seeds, and reports per run and on average:
 * the learned policy there at the end: Eq. 1's probability of each action in states 0 and 81;
 * before the first goal: the tick of the first goal, and for the runs without one yet at
   steps 1000, 2000 and 3000, the 40 mm cells visited in the last 1000 ticks and P(forward | 81);
+* traps: the ticks spent in runs of at least 20 turns (either direction: a robot alternating
+  right and left stays on the spot, and under ``turn_rule = "same_direction"`` pays nothing),
+  and the ticks at which the robot has stayed within a 10 mm square for the last 10 s
+  ("stuck"), and how many of those it was in contact (pressing against a wall, which the
+  ``"onset"`` obstacle reading does not penalise after the contact's first tick);
 * where the credit goes (learning methods): the weight change ``r * e`` that each kind of
   reward (goal, obstacle, turning) gave the four actions of states 0 and 81, a run on average,
   and its share of all that kind's credit.
@@ -26,7 +31,7 @@ import argparse
 import asyncio
 import statistics
 import sys
-from collections import Counter
+from collections import Counter, deque
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
@@ -44,6 +49,10 @@ HEADINGS = np.radians(np.arange(0, 360, 15))
 CELL_MM = 40.0
 """Cell size for counting the floor a run covers."""
 EARLY_STEPS = (1000, 2000, 3000)
+TURN_TRAP = 20
+"""A run of at least this many consecutive turns (either direction) counts as a trap."""
+STUCK_TICKS, STUCK_MM = 100, 10.0
+"""Stuck: the last STUCK_TICKS positions all lie within a STUCK_MM square."""
 HIDDEN_EVERY = 10
 """Test one state-81 tick in this many for a hidden lamp (24 model evaluations each)."""
 CREDIT_KINDS = ("goal", "obstacle", "turning")
@@ -89,9 +98,26 @@ async def _diagnose(spec: experiment.RunSpec) -> dict[str, Any]:
     cells: set[tuple[int, int]] = set()
     early: dict[int, tuple[int, float]] = {}
 
+    recent: deque[tuple[float, float]] = deque(maxlen=STUCK_TICKS)
+    turn_run = [0]
+
     def on_step(step: int) -> None:
         nonlocal goals_seen, first_goal
         cells.add((int(robot.x // CELL_MM), int(robot.y // CELL_MM)))
+        recent.append((robot.x, robot.y))
+        if len(recent) == STUCK_TICKS:
+            xs, ys = [p[0] for p in recent], [p[1] for p in recent]
+            if max(xs) - min(xs) < STUCK_MM and max(ys) - min(ys) < STUCK_MM:
+                counts["stuck"] += 1
+                counts["stuck_contact"] += robot.in_contact
+        if last[0] is not None and last[0].action in (2, 3):
+            turn_run[0] += 1
+            if turn_run[0] == TURN_TRAP:
+                counts["turn_trap"] += TURN_TRAP
+            elif turn_run[0] > TURN_TRAP:
+                counts["turn_trap"] += 1
+        else:
+            turn_run[0] = 0
         if step % 1000 == 0:
             if step in EARLY_STEPS and first_goal < 0:
                 early[step] = (len(cells), agent.probabilities(LAMP_NOT_AHEAD)[0])
@@ -125,6 +151,9 @@ async def _diagnose(spec: experiment.RunSpec) -> dict[str, Any]:
         "goals": loop.goals,
         "contact": counts["contact"],
         "blind_contact": counts["blind_contact"],
+        "turn_trap": counts["turn_trap"],
+        "stuck": counts["stuck"],
+        "stuck_contact": counts["stuck_contact"],
         "in_0": counts[f"in_{LAMP_AHEAD}"],
         "in_81": counts[f"in_{LAMP_NOT_AHEAD}"],
         "in_81_tested": counts["in_81_tested"],
@@ -221,6 +250,12 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"goals a run {total_goals / len(rows):.2f}; contact ticks a run "
         f"{contact / len(rows):.0f}, of which blind {blind / max(contact, 1):.1%}"
+    )
+    print(
+        f"traps a run: {statistics.mean(r['turn_trap'] for r in rows):.0f} ticks in runs of "
+        f">= {TURN_TRAP} turns ({sum(r['turn_trap'] > 0 for r in rows)} runs); stuck "
+        f"(10 s within {STUCK_MM:.0f} mm) {statistics.mean(r['stuck'] for r in rows):.0f} ticks, "
+        f"of them in contact {statistics.mean(r['stuck_contact'] for r in rows):.0f}"
     )
     tested = sum(r["in_81_tested"] for r in rows)
     hidden = sum(r["in_81_hidden"] for r in rows) / max(tested, 1)
