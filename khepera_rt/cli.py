@@ -20,6 +20,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "serve": ("khepera_rt.serve", "run the robot: 0.1 s control loop, learner, zenoh publishing"),
     "sim": ("khepera_rt.sim.cli", "the simulated Khepera behind a pseudo-terminal; arena plots"),
     "experiment": ("khepera_rt.experiment", "reproduce the paper's Tables 3 and 4"),
+    "router": ("khepera_rt.router", "the zenoh router that robots and services join as clients"),
+    "fleet": ("khepera_rt.fleet", "N simulated robots on one router, with the services"),
     "checkpoint": ("services.checkpoint", "the checkpoint service: store learner snapshots"),
     "monitor": ("services.monitor", "the live dashboard of every robot on the bus"),
     "replay": ("services.replay", "publish a record (MCAP or JSON lines) back onto the bus"),

@@ -1,0 +1,522 @@
+"""``khepera-rt fleet``: N simulated robots on one zenoh router, with the services.
+
+Starts, in this order, each as its own process with its output in ``--dir``: the router
+(``khepera-rt router``), the checkpoint service, the monitor's recorder and the dashboard (as
+``--services`` asks), then N ``khepera-rt serve`` with robot ids ``khepera-01``,
+``khepera-02``, ..., every one a zenoh client of the router (``zenoh-client.json5`` in the
+folder), so the keys are ``khepera/<id>/...``.  ``fleet.json`` in the folder lists every
+process, its pid and log, and the command that restarts one robot alone.
+
+**The simulator, today: one ``khepera-rt sim`` process per robot**, the one each serve starts
+by itself behind its own pty, so every robot is alone in its own copy of the arena and the
+robots do not see each other.  Several robots in one arena (issue 13 item 1) needs the
+multi-robot simulator engine; :class:`PerRobotSim` is the one seam it replaces (a layout
+that starts one simulator for all and gives each serve its pty).
+
+A robot whose serve dies (kill -9) is reported and the others go on; restart it alone with
+the command the report prints (``... --resume zenoh``: it continues from the checkpoint
+service).  A router that dies is started again on the same endpoint, and the robots publish
+again once they reconnect; their ticks never wait for the bus.
+
+Ctrl-C (or SIGTERM, SIGHUP) stops the robots first (each stops its motors and waits for the
+acknowledgement), then the services, then the router, and prints one line per robot.  The exit
+status is 0 only if every robot's motors were stopped and acknowledged.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import ctypes
+import json
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from khepera_rt import router as router_mod
+
+SERVICES = ("checkpoint", "monitor", "dashboard")
+MAX_ROBOTS = 999
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+READY_TIMEOUT_S = 30.0
+"""Longest wait for the router or the checkpoint service to say it is ready, seconds."""
+STOP_GRACE_S = 20.0
+"""How long a serve may take to stop its motors and exit before it is killed, seconds."""
+ROUTER_RESTARTS = 3
+"""Router restarts within one fleet run before the fleet gives up on it and stops."""
+_POLL_S = 0.2
+_TCP = re.compile(r"^tcp/(?P<host>[^:/]+|\[[0-9a-fA-F:]+\]):(?P<port>\d{1,5})$")
+
+
+class FleetError(RuntimeError):
+    """The fleet cannot start as asked; says which flag or process and why."""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``khepera-rt fleet``."""
+    parser.description = (
+        "N simulated robots on one zenoh router, with the services.  Today every robot has "
+        "its own simulator process and is alone in its own copy of the arena (the robots do "
+        "not see each other): one arena for all needs the multi-robot simulator."
+    )
+    parser.add_argument("--robots", type=int, required=True, metavar="N", help="robots (1-999)")
+    parser.add_argument(
+        "--arena", default="default", metavar="NAME|FILE", help="every robot's arena"
+    )
+    parser.add_argument("--steps", type=int, metavar="S", help="each robot stops after S ticks")
+    parser.add_argument(
+        "--dir",
+        metavar="DIR",
+        help="folder for the logs, summaries, checkpoints and records (default: a new one "
+        "under the temporary folder, printed at start)",
+    )
+    parser.add_argument(
+        "--endpoint",
+        default=router_mod.DEFAULT_ENDPOINT,
+        metavar="tcp/HOST:PORT",
+        help=f"where the router listens (default {router_mod.DEFAULT_ENDPOINT}, where "
+        "khepera-rt monitor and dashboard look without flags)",
+    )
+    parser.add_argument(
+        "--services",
+        default="checkpoint",
+        metavar="LIST",
+        help="comma-separated, of checkpoint, monitor (a headless recorder, DIR/record.jsonl), "
+        "dashboard; or none (default: checkpoint)",
+    )
+    parser.add_argument(
+        "--dashboard-listen", default="127.0.0.1:8080", metavar="HOST:PORT",
+        help="the dashboard's web page (default 127.0.0.1:8080)",
+    )  # fmt: skip
+    parser.add_argument("--seed", type=int, metavar="N", help="robot i gets seed N+i")
+    parser.add_argument("--config", metavar="FILE", help="every serve's TOML config")
+    parser.add_argument(
+        "--set", metavar="FIELD=VALUE", action="append", default=[],
+        help="a config override for every serve, as serve takes it (repeatable)",
+    )  # fmt: skip
+
+
+def robot_ids(n: int) -> list[str]:
+    """``khepera-01`` ... (three digits from 100 robots on)."""
+    width = max(2, len(str(n)))
+    return [f"khepera-{i:0{width}d}" for i in range(1, n + 1)]
+
+
+def parse_services(text: str) -> list[str]:
+    names = [s.strip() for s in text.split(",") if s.strip()]
+    if names == ["none"]:
+        return []
+    bad = [s for s in names if s not in SERVICES]
+    if bad or not names:
+        raise FleetError(
+            f"--services: {', '.join(bad) or repr(text)} is not one of {', '.join(SERVICES)} "
+            "(comma-separated), or none"
+        )
+    return [s for s in SERVICES if s in names]
+
+
+class PerRobotSim:
+    """Today's simulator layout: each serve starts its own ``khepera-rt sim`` behind its own
+    pty (serve's default without ``--port``), so each robot is alone in its copy of the arena.
+
+    The seam for one shared arena: a layout whose :meth:`start` runs one multi-robot
+    simulator and whose :meth:`serve_args` hands each serve its own pty.
+    """
+
+    description = "one khepera-rt sim process per robot, each robot alone in its own arena"
+
+    def __init__(self, arena: str) -> None:
+        self.arena = arena
+
+    def start(self, ids: list[str], folder: Path) -> None:
+        """Nothing to start: each serve starts its simulator."""
+
+    def serve_args(self, robot_id: str) -> list[str]:
+        return ["--arena", self.arena]
+
+    def stop(self) -> None:
+        """Nothing to stop: each serve stops its simulator last."""
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGTERM when the fleet dies, however it dies (Linux
+    PR_SET_PDEATHSIG), so a killed fleet leaves no robot running (serve stops its motors
+    on SIGTERM)."""
+    with contextlib.suppress(Exception):
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # 1: PR_SET_PDEATHSIG
+
+
+@dataclass
+class Proc:
+    """One process of the fleet."""
+
+    name: str
+    argv: list[str]
+    log: Path
+    popen: subprocess.Popen[bytes] | None = None
+    reported: bool = False
+    _out: IO[bytes] | None = field(default=None, repr=False)
+
+    def start(self) -> None:
+        self._out = self.log.open("ab")
+        self.popen = subprocess.Popen(
+            [sys.executable, "-m", "khepera_rt.cli", *self.argv],
+            stdin=subprocess.DEVNULL, stdout=self._out, stderr=subprocess.STDOUT,
+            start_new_session=True,  # a terminal's Ctrl-C reaches the fleet only: it orders
+            preexec_fn=_die_with_parent,  # the stop (robots first, the router last)
+        )  # fmt: skip
+
+    @property
+    def pid(self) -> int | None:
+        return None if self.popen is None else self.popen.pid
+
+    def running(self) -> bool:
+        return self.popen is not None and self.popen.poll() is None
+
+    def returncode(self) -> int | None:
+        return None if self.popen is None else self.popen.poll()
+
+    def text(self) -> str:
+        try:
+            return self.log.read_text(errors="replace")
+        except OSError:
+            return ""
+
+    def stop(self, sig: int, grace: float) -> int | None:
+        """Send ``sig``; kill after ``grace`` s; return the exit status."""
+        if self.popen is None:
+            return None
+        if self.popen.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                self.popen.send_signal(sig)
+        try:
+            self.popen.wait(grace)
+        except subprocess.TimeoutExpired:
+            self.popen.kill()
+            self.popen.wait(5)
+        if self._out is not None:
+            self._out.close()
+        return self.popen.returncode
+
+
+def describe_exit(status: int | None) -> str:
+    if status is None:
+        return "still running"
+    if status < 0:
+        with contextlib.suppress(ValueError):
+            return f"killed by {signal.Signals(-status).name}"
+        return f"killed by signal {-status}"
+    return f"exit status {status}"
+
+
+class Fleet:
+    """The processes of one ``khepera-rt fleet`` run, started and stopped in order."""
+
+    def __init__(self, args: argparse.Namespace, folder: Path) -> None:
+        self.args = args
+        self.folder = folder
+        self.services = parse_services(args.services)
+        self.ids = robot_ids(args.robots)
+        self.sim = PerRobotSim(args.arena)
+        self.client_file = folder / "zenoh-client.json5"
+        self.checkpoints = folder / "checkpoints"
+        self.router = Proc("router", ["router", "--listen", args.endpoint], folder / "router.log")
+        self.service_procs: list[Proc] = []
+        self.robots: dict[str, Proc] = {}
+        self.router_restarts = 0
+
+    # --- the command lines -------------------------------------------------------------
+
+    def serve_argv(self, index: int, robot_id: str, *, resume: bool = False) -> list[str]:
+        a = self.args
+        argv = ["serve", "--zenoh-config", str(self.client_file), "--robot-id", robot_id,
+                *self.sim.serve_args(robot_id), "--status", "lines"]  # fmt: skip
+        if a.config:
+            argv += ["--config", a.config]
+        for text in a.set:
+            argv += ["--set", text]
+        if a.seed is not None and not resume:
+            argv += ["--seed", str(a.seed + index)]
+        if resume:
+            return [*argv, "--resume", "zenoh"]
+        argv += ["--summary", str(self.summary_path(robot_id))]
+        if a.steps is not None:
+            argv += ["--steps", str(a.steps)]
+        return argv
+
+    def summary_path(self, robot_id: str) -> Path:
+        return self.folder / f"{robot_id}.summary.json"
+
+    def service_argv(self, name: str) -> list[str]:
+        bus = ["--zenoh-config", str(self.client_file)]
+        if name == "checkpoint":
+            return ["checkpoint", *bus, "--dir", str(self.checkpoints)]
+        if name == "monitor":
+            return ["monitor", *bus, "--headless", "--record", str(self.folder / "record.jsonl")]
+        return ["dashboard", *bus, "--listen", self.args.dashboard_listen]
+
+    def restart_command(self, index: int, robot_id: str) -> str:
+        argv = self.serve_argv(index, robot_id, resume="checkpoint" in self.services)
+        return " ".join(["khepera-rt", *argv])
+
+    # --- checks, before anything starts ---------------------------------------------------
+
+    def check(self) -> None:
+        """Refuse what cannot work, naming the flag: the counts, the endpoint, the services,
+        and every serve's command line exactly as serve would refuse it."""
+        a = self.args
+        if not 1 <= a.robots <= MAX_ROBOTS:
+            raise FleetError(f"--robots: must be 1 to {MAX_ROBOTS}, got {a.robots}")
+        if a.steps is not None and a.steps < 1:
+            raise FleetError(f"--steps: must be at least 1, got {a.steps}")
+        m = _TCP.match(a.endpoint)
+        if m is None or not 0 < int(m["port"]) < 65536:
+            raise FleetError(
+                f"--endpoint: {a.endpoint!r} is not tcp/HOST:PORT (e.g. tcp/127.0.0.1:7447)"
+            )
+        if "dashboard" in self.services:
+            host, _, port = a.dashboard_listen.rpartition(":")
+            if not host or not port.isdigit():
+                raise FleetError(f"--dashboard-listen: {a.dashboard_listen!r} is not HOST:PORT")
+        self.write_client_file()
+        from khepera_rt import serve
+        from khepera_rt.config import ConfigError
+
+        parser = argparse.ArgumentParser(prog="khepera-rt serve")
+        serve.add_arguments(parser)
+        # the first robot's command line: the others differ by the robot id and the seed
+        args = parser.parse_args(self.serve_argv(0, self.ids[0])[1:])
+        try:
+            serve.check_usage(args, serve.build_config(args))
+        except (ConfigError, serve.UsageError) as exc:
+            raise FleetError(f"serve: {exc}") from None
+
+    def write_client_file(self) -> None:
+        self.client_file.write_text(
+            "// written by khepera-rt fleet: a client of the fleet's router\n"
+            + json.dumps(router_mod.client_config(self.args.endpoint), indent=2)
+            + "\n",
+            encoding="utf-8",
+        )
+
+    # --- start, watch, stop ---------------------------------------------------------------
+
+    def start(self, stopping: Any) -> None:
+        self.start_router()
+        for name in self.services:
+            proc = Proc(name, self.service_argv(name), self.folder / f"{name}.log")
+            proc.start()
+            self.service_procs.append(proc)
+            if name == "checkpoint":
+                self.wait_for(proc, "ready", stopping)
+            elif name == "dashboard":
+                self.wait_for(proc, "http://", stopping)
+        self.sim.start(self.ids, self.folder)
+        for index, robot_id in enumerate(self.ids):
+            if stopping():
+                return
+            proc = Proc(robot_id, self.serve_argv(index, robot_id), self.folder / f"{robot_id}.log")
+            proc.start()
+            self.robots[robot_id] = proc
+        self.write_manifest()
+
+    def start_router(self) -> None:
+        self.router.start()
+        self.wait_for(self.router, "router ready", lambda: False)
+
+    def wait_for(self, proc: Proc, text: str, stopping: Any) -> None:
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        while text not in proc.text():
+            if not proc.running():
+                raise FleetError(
+                    f"the {proc.name} exited ({describe_exit(proc.returncode())}) before it was "
+                    f"ready: {_last_line(proc.text())} (log: {proc.log})"
+                )
+            if stopping():
+                return
+            if time.monotonic() > deadline:
+                raise FleetError(
+                    f"the {proc.name} did not say {text!r} within {READY_TIMEOUT_S:g} s "
+                    f"(log: {proc.log})"
+                )
+            time.sleep(0.05)
+
+    def write_manifest(self) -> None:
+        manifest = {
+            "endpoint": self.args.endpoint,
+            "zenoh_config": str(self.client_file),
+            "simulator": self.sim.description,
+            "router": {"pid": self.router.pid, "log": str(self.router.log)},
+            "services": {p.name: {"pid": p.pid, "log": str(p.log)} for p in self.service_procs},
+            "robots": {
+                rid: {
+                    "pid": p.pid,
+                    "log": str(p.log),
+                    "summary": str(self.summary_path(rid)),
+                    "restart": self.restart_command(i, rid),
+                }
+                for i, (rid, p) in enumerate(self.robots.items())
+            },
+        }
+        path = self.folder / "fleet.json"
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
+        tmp.replace(path)
+
+    def watch(self, stopping: Any, say: Any) -> None:
+        """Until every robot has exited or a stop signal: report a robot that died, start a
+        router that died again."""
+        while not stopping():
+            for index, (robot_id, proc) in enumerate(self.robots.items()):
+                status = proc.returncode()
+                if status is None or proc.reported:
+                    continue
+                proc.reported = True
+                if status == 0 and self.summary_path(robot_id).exists():
+                    continue  # its steps are done
+                say(
+                    f"{robot_id}: serve stopped ({describe_exit(status)}); the other robots go "
+                    f"on. Restart it alone with: {self.restart_command(index, robot_id)}"
+                )
+            if all(p.returncode() is not None for p in self.robots.values()):
+                return
+            if not self.router.running():
+                if self.router_restarts >= ROUTER_RESTARTS:
+                    say(f"the router stopped {ROUTER_RESTARTS + 1} times; stopping the fleet")
+                    return
+                self.router_restarts += 1
+                say(
+                    f"the router stopped ({describe_exit(self.router.returncode())}); starting "
+                    f"it again on {self.args.endpoint} (the robots keep ticking meanwhile)"
+                )
+                self.router.stop(signal.SIGTERM, 1)
+                try:
+                    self.start_router()
+                except FleetError as exc:
+                    say(str(exc))
+                    return
+                self.write_manifest()
+            time.sleep(_POLL_S)
+
+    def stop(self) -> None:
+        """The robots (motors stopped and acknowledged), then the simulators, the services,
+        and the router last: serve's last snapshot and stop event go out through it."""
+        for proc in self.robots.values():
+            if proc.running() and proc.popen is not None:
+                with contextlib.suppress(ProcessLookupError):
+                    proc.popen.send_signal(signal.SIGINT)
+        for proc in self.robots.values():
+            proc.stop(signal.SIGINT, STOP_GRACE_S)
+        self.sim.stop()
+        for proc in reversed(self.service_procs):
+            proc.stop(signal.SIGTERM, 10)
+        self.router.stop(signal.SIGTERM, 10)
+
+    def report(self) -> tuple[list[str], bool]:
+        """One line per robot, and whether every robot's motors were stopped and acknowledged."""
+        from khepera_rt import checkpoint
+
+        stored: dict[str, int] = {}
+        for path in self.checkpoints.glob("*" + checkpoint.SUFFIX):
+            name = checkpoint.CheckpointName.parse(path.name)
+            if name is not None:
+                stored[name.robot_id] = stored.get(name.robot_id, 0) + 1
+        lines = []
+        all_stopped = bool(self.robots)
+        for robot_id in self.ids:
+            proc = self.robots.get(robot_id)
+            if proc is None:
+                lines.append(f"{robot_id}: not started")
+                all_stopped = False
+                continue
+            ckpt = (
+                f", {stored.get(robot_id, 0)} checkpoints stored"
+                if "checkpoint" in self.services
+                else ""
+            )
+            try:
+                s = json.loads(self.summary_path(robot_id).read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                lines.append(
+                    f"{robot_id}: serve {describe_exit(proc.returncode())} before its summary: "
+                    f"no acknowledgement of its motors stopped{ckpt} (log: {proc.log})"
+                )
+                all_stopped = False
+                continue
+            stopped = bool(s.get("motors_stopped"))
+            motors = "motors stopped and acknowledged" if stopped else "motors NOT acknowledged"
+            all_stopped = all_stopped and stopped
+            lines.append(
+                f"{robot_id}: {s['steps']} steps, {s['goals']} goals, "
+                f"{s['parted_states']} parted states, tick lateness p99 "
+                f"{s['lateness_p99_s'] * 1e3:.2f} ms, {s['missed_ticks']} missed ticks, "
+                f"{motors}{ckpt} ({s['stop_reason']})"
+            )
+        return lines, all_stopped
+
+
+def _last_line(text: str) -> str:
+    lines = [line for line in text.splitlines() if line.strip()]
+    return lines[-1] if lines else "no output"
+
+
+def main(args: argparse.Namespace) -> int:
+    """``khepera-rt fleet``."""
+    stop_reason: list[str] = []
+
+    def on_signal(signum: int, frame: object) -> None:
+        if not stop_reason:
+            stop_reason.append(signal.Signals(signum).name)
+
+    def say(text: str) -> None:
+        with contextlib.suppress(OSError):
+            print(f"khepera-rt fleet: {text}", flush=True)
+
+    folder = Path(args.dir) if args.dir else Path(tempfile.mkdtemp(prefix="khepera-fleet-"))
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fleet = Fleet(args, folder)
+        fleet.check()
+    except (FleetError, OSError) as exc:
+        print(f"khepera-rt fleet: {exc}", file=sys.stderr)
+        return 2
+    previous = {sig: signal.signal(sig, on_signal) for sig in STOP_SIGNALS}
+    try:
+        say(
+            f"{args.robots} robots ({fleet.ids[0]}...{fleet.ids[-1]}) on the router at "
+            f"{args.endpoint}; simulator: {fleet.sim.description}; services: "
+            f"{', '.join(fleet.services) or 'none'}; folder {folder}"
+        )
+        try:
+            fleet.start(lambda: bool(stop_reason))
+        except FleetError as exc:
+            say(str(exc))
+            stop_reason.append("start failed")
+        else:
+            hints = [f"watch: khepera-rt monitor --zenoh-config {fleet.client_file}"]
+            if "dashboard" in fleet.services:
+                url = re.search(r"https?://\S+", fleet.service_procs[-1].text())
+                hints.append(f"dashboard: {url[0] if url else 'see ' + str(fleet.folder)}")
+            say("; ".join(hints) + "; Ctrl-C stops every robot")
+            fleet.watch(lambda: bool(stop_reason), say)
+    finally:
+        fleet.stop()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    lines, all_stopped = fleet.report()
+    with contextlib.suppress(OSError):
+        for line in lines:
+            print(line)
+        print(
+            f"fleet stopped ({stop_reason[0] if stop_reason else 'every robot done'}): "
+            f"{sum(1 for line in lines if 'motors stopped and acknowledged' in line)} of "
+            f"{len(lines)} robots' motors stopped and acknowledged; folder {folder}",
+            flush=True,
+        )
+    return 0 if all_stopped and "start failed" not in stop_reason else 1
