@@ -1,0 +1,162 @@
+"""``khepera-rt fleet`` (issue 13 item 3): real router, services, serve and simulator processes.
+
+Two to three robots for a few seconds each: the fleet stores checkpoints per robot, records
+every robot, and stops with every robot's motors acknowledged; a robot killed with SIGKILL
+leaves the others ticking, and the restart command the fleet prints continues that robot
+alone from the checkpoint service.
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+from test_checkpoint_helpers import free_port
+from test_router import States, client_session, wait_until
+
+from khepera_rt import checkpoint
+from khepera_rt.fleet import robot_ids
+
+KHEPERA_RT = [sys.executable, "-m", "khepera_rt.cli"]
+
+
+def checkpoint_steps(folder: Path, robot_id: str) -> list[int]:
+    names = [checkpoint.CheckpointName.parse(p.name) for p in folder.glob("*.ckpt")]
+    return sorted(n.step for n in names if n is not None and n.robot_id == robot_id)
+
+
+def stop(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(60)
+        except subprocess.TimeoutExpired:
+            proc.kill()  # its children get SIGTERM from the kernel (PR_SET_PDEATHSIG)
+            proc.wait(10)
+
+
+def test_robot_ids() -> None:
+    assert robot_ids(3) == ["khepera-01", "khepera-02", "khepera-03"]
+    assert robot_ids(100)[0] == "khepera-001" and robot_ids(100)[-1] == "khepera-100"
+
+
+def test_fleet_refuses_bad_flags_naming_them(tmp_path: Path) -> None:
+    for argv, said in [
+        (["--robots", "0"], "--robots: must be 1 to 999, got 0"),
+        (["--robots", "2", "--services", "checkpoint,radio"], "--services: radio is not one"),
+        (["--robots", "2", "--arena", "nowhere"], "--arena: nowhere: no such shipped arena"),
+        (["--robots", "2", "--endpoint", "udp/1.2.3.4"], "--endpoint: 'udp/1.2.3.4' is not"),
+        (["--robots", "2", "--steps", "0"], "--steps: must be at least 1, got 0"),
+    ]:
+        out = subprocess.run([*KHEPERA_RT, "fleet", "--dir", str(tmp_path), *argv],
+                             capture_output=True, text=True, timeout=60)  # fmt: skip
+        assert out.returncode == 2, argv
+        assert said in out.stderr, (argv, out.stderr)
+    assert not (tmp_path / "router.log").exists()  # nothing was started
+
+
+def test_fleet_runs_two_robots_with_the_services_and_stops_them(tmp_path: Path) -> None:
+    folder = tmp_path / "fleet"
+    out = subprocess.run(
+        [*KHEPERA_RT, "fleet", "--robots", "2", "--steps", "30", "--dir", str(folder),
+         "--endpoint", f"tcp/127.0.0.1:{free_port()}", "--services", "checkpoint,monitor,dashboard",
+         "--dashboard-listen", "127.0.0.1:0", "--set", "runtime.weights_every=10", "--seed", "1"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stdout + out.stderr
+    lines = {line.split(":")[0]: line for line in out.stdout.splitlines()}
+    for robot_id in ("khepera-01", "khepera-02"):
+        stored = checkpoint_steps(folder / "checkpoints", robot_id)
+        assert stored == [10, 20, 30], (robot_id, stored)
+        line = lines[robot_id]
+        assert line.startswith(f"{robot_id}: 30 steps,"), line
+        assert "motors stopped and acknowledged, 3 checkpoints stored (steps done)" in line
+        summary = json.loads((folder / f"{robot_id}.summary.json").read_text())
+        assert summary["motors_stopped"] is True and summary["steps"] == 30
+    assert "2 of 2 robots' motors stopped and acknowledged" in out.stdout
+    # the monitor's recorder saw both robots through the router
+    keys = {json.loads(line)["key"] for line in (folder / "record.jsonl").read_text().splitlines()}
+    assert {"khepera/khepera-01/state", "khepera/khepera-02/state"} <= keys
+    assert "http://127.0.0.1:" in out.stdout  # the dashboard's page, as the fleet printed it
+    manifest = json.loads((folder / "fleet.json").read_text())
+    assert set(manifest["robots"]) == {"khepera-01", "khepera-02"}
+    assert set(manifest["services"]) == {"checkpoint", "monitor", "dashboard"}
+
+
+def test_a_killed_robot_leaves_the_others_ticking_and_resumes_alone(tmp_path: Path) -> None:
+    folder = tmp_path / "fleet"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    log = tmp_path / "fleet.log"
+    with log.open("wb") as out:
+        fleet = subprocess.Popen(
+            [*KHEPERA_RT, "fleet", "--robots", "3", "--dir", str(folder), "--endpoint", endpoint,
+             "--set", "runtime.weights_every=10", "--seed", "5"],
+            stdout=out, stderr=subprocess.STDOUT,
+        )  # fmt: skip
+    session = None
+    ids = robot_ids(3)
+    others = [ids[0], ids[2]]
+    try:
+        wait_until(lambda: (folder / "fleet.json").exists(), 60, "the fleet's manifest", fleet)
+        session = client_session(endpoint)
+        states = States(session)
+        wait_until(
+            lambda: all(len(checkpoint_steps(folder / "checkpoints", r)) >= 2 for r in ids),
+            60, "two checkpoints of every robot", fleet,
+        )  # fmt: skip
+        manifest = json.loads((folder / "fleet.json").read_text())
+        victim = manifest["robots"][ids[1]]
+        subprocess.run(["kill", "-9", str(victim["pid"])], check=True, timeout=10)
+
+        def gone() -> bool:
+            replies = session.liveliness().get(f"khepera/{ids[1]}/alive", timeout=2)
+            return not any(r.ok is not None for r in replies)
+
+        wait_until(gone, 20, f"{ids[1]}'s token gone from the router", fleet)
+        wait_until(lambda: "killed by SIGKILL" in log.read_text(), 10, "the fleet's report", fleet)
+        assert f"Restart it alone with: {victim['restart']}" in log.read_text()
+        at_kill = {r: states.last(r) for r in others}
+        seen_before = len(states.of(ids[1]))
+        wait_until(lambda: all(states.last(r) >= at_kill[r] + 10 for r in others), 30,
+                   "ten more ticks of each other robot", fleet)  # fmt: skip
+
+        # the restart the fleet printed, continued from the checkpoint service
+        stored = checkpoint_steps(folder / "checkpoints", ids[1])[-1]
+        argv = shlex.split(victim["restart"])
+        assert argv[:2] == ["khepera-rt", "serve"] and argv[-2:] == ["--resume", "zenoh"]
+        summary = tmp_path / "again.json"
+        again = subprocess.run(
+            [*KHEPERA_RT, *argv[1:], "--steps", "15", "--status", "off",
+             "--summary", str(summary)],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert again.returncode == 0, again.stdout + again.stderr
+        assert f"resumed from zenoh (the checkpoint service) at step {stored}" in again.stdout
+        result = json.loads(summary.read_text())
+        assert result["steps"] == stored + 15 and result["motors_stopped"] is True  # 15 more
+        resumed = states.of(ids[1])[seen_before:]
+        # it went on from its checkpoint: a state's step counts the ticks before it, so the
+        # first tick after a checkpoint of 20 ticks is step 20 (a fresh start's would be 0)
+        assert resumed and min(resumed) == stored
+        for r in others:  # ... alone: the others were never restarted, their steps only grew
+            steps = states.of(r)
+            assert steps == sorted(steps) and steps[-1] > at_kill[r] + 10, r
+        assert fleet.poll() is None
+
+        fleet.send_signal(signal.SIGINT)
+        assert fleet.wait(60) == 1  # one robot did not stop cleanly: the one killed
+        text = log.read_text()
+        for r in others:
+            line = next(line for line in text.splitlines() if line.startswith(f"{r}: "))
+            assert "motors stopped and acknowledged" in line and "(SIGINT)" in line, line
+        line = next(line for line in text.splitlines() if line.startswith(f"{ids[1]}: "))
+        assert "killed by SIGKILL before its summary" in line, line
+        assert "2 of 3 robots' motors stopped and acknowledged" in text
+    finally:
+        if session is not None:
+            session.close()
+        stop(fleet)
