@@ -43,7 +43,12 @@ def client_config(endpoint: str) -> dict[str, Any]:
     address (a test holds the two equal).  It keeps retrying while the router is away."""
     return {
         "mode": "client",
-        "connect": {"endpoints": [endpoint], "timeout_ms": -1, "exit_on_failure": False},
+        "connect": {
+            "endpoints": [endpoint],
+            "timeout_ms": -1,
+            "exit_on_failure": False,
+            "retry": {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2},
+        },
         "scouting": {"multicast": {"enabled": False}},
     }
 

@@ -105,7 +105,8 @@ def test_the_built_in_router_and_client_are_the_shipped_files() -> None:
     built_in = router.router_config(None, None)
     assert fields(built_in, *keys) == fields(shipped, *keys)
     assert router.listen_endpoints(built_in) == ["tcp/127.0.0.1:7447"]
-    keys = ("mode", "connect/timeout_ms", "connect/exit_on_failure", "scouting/multicast/enabled")
+    keys = ("mode", "connect/timeout_ms", "connect/exit_on_failure", "connect/retry",
+            "scouting/multicast/enabled")  # fmt: skip
     shipped = zenoh.Config.from_file(str(REPO / "deploy/zenoh/router-client.json5"))
     ours = zenoh.Config.from_json5(json.dumps(router.client_config("tcp/zenoh-router.local:7447")))
     assert fields(ours, *keys, "connect/endpoints") == fields(shipped, *keys, "connect/endpoints")
