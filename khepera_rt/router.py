@@ -76,6 +76,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         f"{DEFAULT_ENDPOINT})",
     )
     parser.add_argument(
+        "--robots",
+        metavar="ID,ID,...",
+        help="with --print-config: write the secured router of --zenoh-config for these robots "
+        "(its one robot's access-control rules, subject and policy copied for each)",
+    )
+    parser.add_argument(
+        "--print-config",
+        action="store_true",
+        help="print the router configuration (with --robots: the fleet's) and exit",
+    )
+    parser.add_argument(
         "--zenohd",
         action="store_true",
         help="run zenoh's zenohd (on PATH) with the same configuration instead of zenoh-python",
@@ -131,6 +142,96 @@ def listen_endpoints(conf: Any) -> list[str]:
     return [str(v) for v in value] if isinstance(value, list) else []
 
 
+def fleet_access_control(conf: Any, robots: list[str]) -> dict[str, Any]:
+    """The access control of a secured router ``conf`` written for one robot (its one
+    ``runtime-<id>`` subject), with that robot's rules, subject and policy copied for each of
+    ``robots``: each runtime may put, declare and answer only under its own
+    ``khepera/<id>/**`` and never answer its checkpoint; the services' rules are unchanged."""
+    from khepera_rt.messages import ROBOT_ID
+
+    bad = [r for r in robots if not ROBOT_ID.match(r)]
+    if bad or not robots or len(set(robots)) != len(robots):
+        raise RouterError(
+            f"--robots: {', '.join(bad) or ','.join(robots) or 'nothing'}: give distinct robot "
+            "ids (letters, digits, '_' and '-'), comma-separated"
+        )
+    try:
+        acl = json.loads(conf.get_json("access_control"))
+    except Exception:
+        acl = None
+    runtimes = [
+        s for s in (acl or {}).get("subjects") or [] if str(s.get("id", "")).startswith("runtime-")
+    ]
+    if not acl or not acl.get("enabled") or len(runtimes) != 1:
+        raise RouterError(
+            "--robots: --zenoh-config must be a secured router with access control for exactly "
+            "one robot (a runtime-<id> subject), as deploy/zenoh/secure/router.json5"
+        )
+    template = runtimes[0]
+    old = template["usernames"][0]
+
+    def mine(rule: dict[str, Any]) -> bool:
+        return any(f"khepera/{old}/" in k for k in rule.get("key_exprs", []))
+
+    def rename(text: str, robot: str, suffix: bool) -> str:
+        return text.replace(old, robot) if old in text else f"{text}-{robot}" if suffix else text
+
+    per_robot = {r["id"] for r in acl["rules"] if mine(r)}
+    rules = [r for r in acl["rules"] if r["id"] not in per_robot]
+    subjects = [s for s in acl["subjects"] if s is not template]
+    policies = [p for p in acl["policies"] if template["id"] not in p["subjects"]]
+    policy = next(p for p in acl["policies"] if template["id"] in p["subjects"])
+    for robot in robots:
+        for rule in acl["rules"]:
+            if rule["id"] in per_robot:
+                copy = json.loads(json.dumps(rule).replace(f"khepera/{old}/", f"khepera/{robot}/"))
+                copy["id"] = rename(rule["id"], robot, True)
+                rules.append(copy)
+        subjects.append(
+            {**template, "id": rename(template["id"], robot, True),
+             "cert_common_names": [robot], "usernames": [robot]}
+        )  # fmt: skip
+        policies.append(
+            {**policy, "id": rename(policy["id"], robot, True),
+             "rules": [rename(r, robot, True) if r in per_robot else r for r in policy["rules"]],
+             "subjects": [rename(template["id"], robot, True)]}
+        )  # fmt: skip
+    return {**acl, "rules": rules, "subjects": subjects, "policies": policies}
+
+
+def _without_nulls(value: Any) -> Any:
+    """``value`` without the unset (null) fields zenoh fills in when it reads a config."""
+    if isinstance(value, dict):
+        return {k: _without_nulls(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list):
+        return [_without_nulls(v) for v in value]
+    return value
+
+
+def print_config(path: str, robots: list[str] | None) -> str:
+    """The router file ``path`` as text, its ``access_control`` block (the last of the file,
+    as shipped) rewritten for ``robots`` when given."""
+    text = Path(path).read_text(encoding="utf-8")
+    if not robots:
+        return text
+    import zenoh
+
+    try:
+        conf = zenoh.Config.from_file(path)
+    except Exception as exc:  # zenoh raises its own ZError for a bad file
+        raise RouterError(f"--zenoh-config: {path}: not a usable zenoh config: {exc}") from None
+    acl = fleet_access_control(conf, robots)
+    start = text.find("\n  access_control:")
+    end = text.rstrip().rfind("}")
+    if start < 0 or end < start:
+        raise RouterError(f"--print-config: {path} has no top-level access_control block last")
+    body = json.dumps(_without_nulls(acl), indent=2).replace("\n", "\n  ")
+    return (
+        f"{text[:start]}\n  // access control for robots {', '.join(robots)}: written by "
+        f"khepera-rt router --robots\n  access_control: {body},\n}}\n"
+    )
+
+
 def _exec_zenohd(conf: Any, args: argparse.Namespace) -> int:
     zenohd = shutil.which("zenohd")
     if zenohd is None:
@@ -153,6 +254,19 @@ def main(args: argparse.Namespace) -> int:
     import zenoh
 
     try:
+        if args.robots and not (args.print_config and args.zenoh_config):
+            raise RouterError("--robots: only with --print-config and a secured --zenoh-config")
+        if args.print_config:
+            if args.zenoh_config is None:
+                print(json.dumps(DEFAULT_CONFIG, indent=2))
+                return 0
+            if not Path(args.zenoh_config).is_file():
+                raise RouterError(f"--zenoh-config: no such file {args.zenoh_config}")
+            robots = args.robots.split(",") if args.robots else None
+            text = print_config(args.zenoh_config, robots)
+            zenoh.Config.from_json5(text)  # what it prints, zenoh takes
+            sys.stdout.write(text)
+            return 0
         conf = router_config(args.zenoh_config, args.listen)
         if args.zenohd:
             return _exec_zenohd(conf, args)

@@ -82,6 +82,7 @@ def test_units_structure_and_their_commands_parse() -> None:
         "khepera-rt-checkpoint.service",
         "khepera-rt-dashboard.service",
         "khepera-rt-monitor.service",
+        "khepera-rt-router.service",
         "khepera-rt-serve.service",
     ]
     for path in UNITS:
@@ -110,7 +111,7 @@ def test_units_structure_and_their_commands_parse() -> None:
     # the tick asks for real-time scheduling (serve reports what it got)
     assert serve["CPUSchedulingPolicy"] == ["fifo"]
     assert 1 <= int(serve["CPUSchedulingPriority"][0]) <= 99
-    for name in ("checkpoint", "monitor"):
+    for name in ("checkpoint", "monitor", "router"):
         unit = _parse_unit(DEPLOY / f"systemd/khepera-rt-{name}.service")
         assert unit["Service"]["Restart"] == ["always"]
 
