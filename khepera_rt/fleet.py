@@ -94,6 +94,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--dashboard-listen", default="127.0.0.1:8080", metavar="HOST:PORT",
         help="the dashboard's web page (default 127.0.0.1:8080)",
     )  # fmt: skip
+    parser.add_argument(
+        "--per-process", type=int, default=1, metavar="K",
+        help="robots a process runs, their serves on one asyncio loop (default 1: a process "
+        "per robot; bench_fleet.py measures both)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--start-interval", type=float, default=0.1, metavar="S",
+        help="seconds between two robots' starts (default 0.1), so that many starting at "
+        "once do not starve the ones already ticking",
+    )  # fmt: skip
     parser.add_argument("--seed", type=int, metavar="N", help="robot i gets seed N+i")
     parser.add_argument("--config", metavar="FILE", help="every serve's TOML config")
     parser.add_argument(
@@ -152,7 +162,7 @@ def _die_with_parent() -> None:
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # 1: PR_SET_PDEATHSIG
 
 
-@dataclass
+@dataclass(eq=False)
 class Proc:
     """One process of the fleet."""
 
@@ -160,13 +170,13 @@ class Proc:
     argv: list[str]
     log: Path
     popen: subprocess.Popen[bytes] | None = None
-    reported: bool = False
+    module: str = "khepera_rt.cli"
     _out: IO[bytes] | None = field(default=None, repr=False)
 
     def start(self) -> None:
         self._out = self.log.open("ab")
         self.popen = subprocess.Popen(
-            [sys.executable, "-m", "khepera_rt.cli", *self.argv],
+            [sys.executable, "-m", self.module, *self.argv],
             stdin=subprocess.DEVNULL, stdout=self._out, stderr=subprocess.STDOUT,
             start_new_session=True,  # a terminal's Ctrl-C reaches the fleet only: it orders
             preexec_fn=_die_with_parent,  # the stop (robots first, the router last)
@@ -229,6 +239,8 @@ class Fleet:
         self.router = Proc("router", ["router", "--listen", args.endpoint], folder / "router.log")
         self.service_procs: list[Proc] = []
         self.robots: dict[str, Proc] = {}
+        """Each robot's process: its own serve, or a worker running several (--per-process)."""
+        self.reported: set[str] = set()
         self.router_restarts = 0
 
     # --- the command lines -------------------------------------------------------------
@@ -273,6 +285,10 @@ class Fleet:
         a = self.args
         if not 1 <= a.robots <= MAX_ROBOTS:
             raise FleetError(f"--robots: must be 1 to {MAX_ROBOTS}, got {a.robots}")
+        if not 1 <= a.per_process <= MAX_ROBOTS:
+            raise FleetError(f"--per-process: must be 1 to {MAX_ROBOTS}, got {a.per_process}")
+        if not 0 <= a.start_interval <= 60:
+            raise FleetError(f"--start-interval: must be 0 to 60 s, got {a.start_interval:g}")
         if a.steps is not None and a.steps < 1:
             raise FleetError(f"--steps: must be at least 1, got {a.steps}")
         m = _TCP.match(a.endpoint)
@@ -318,12 +334,24 @@ class Fleet:
             elif name == "dashboard":
                 self.wait_for(proc, "http://", stopping)
         self.sim.start(self.ids, self.folder)
-        for index, robot_id in enumerate(self.ids):
+        per = self.args.per_process
+        for first in range(0, len(self.ids), per):
             if stopping():
                 return
-            proc = Proc(robot_id, self.serve_argv(index, robot_id), self.folder / f"{robot_id}.log")
+            ids = self.ids[first : first + per]
+            if per == 1:
+                argv = self.serve_argv(first, ids[0])
+                proc = Proc(ids[0], argv, self.folder / f"{ids[0]}.log")
+            else:  # several serves on one loop: their status lines off, their summaries kept
+                argvs = [self.serve_argv(first + i, rid) for i, rid in enumerate(ids)]
+                argvs = [[a if a != "lines" else "off" for a in argv] for argv in argvs]
+                name = f"worker-{first // per + 1:02d}"
+                proc = Proc(name, ["--worker", json.dumps(argvs)], self.folder / f"{name}.log",
+                            module="khepera_rt.fleet")  # fmt: skip
+            if first:
+                time.sleep(self.args.start_interval)
             proc.start()
-            self.robots[robot_id] = proc
+            self.robots.update(dict.fromkeys(ids, proc))
         self.write_manifest()
 
     def start_router(self) -> None:
@@ -357,6 +385,7 @@ class Fleet:
             "robots": {
                 rid: {
                     "pid": p.pid,
+                    "process": p.name,
                     "log": str(p.log),
                     "summary": str(self.summary_path(rid)),
                     "restart": self.restart_command(i, rid),
@@ -375,9 +404,9 @@ class Fleet:
         while not stopping():
             for index, (robot_id, proc) in enumerate(self.robots.items()):
                 status = proc.returncode()
-                if status is None or proc.reported:
+                if status is None or robot_id in self.reported:
                     continue
-                proc.reported = True
+                self.reported.add(robot_id)
                 if status == 0 and self.summary_path(robot_id).exists():
                     continue  # its steps are done
                 say(
@@ -407,11 +436,12 @@ class Fleet:
     def stop(self) -> None:
         """The robots (motors stopped and acknowledged), then the simulators, the services,
         and the router last: serve's last snapshot and stop event go out through it."""
-        for proc in self.robots.values():
+        procs = list(dict.fromkeys(self.robots.values()))  # a worker once, in order
+        for proc in procs:
             if proc.running() and proc.popen is not None:
                 with contextlib.suppress(ProcessLookupError):
                     proc.popen.send_signal(signal.SIGINT)
-        for proc in self.robots.values():
+        for proc in procs:
             proc.stop(signal.SIGINT, STOP_GRACE_S)
         self.sim.stop()
         for proc in reversed(self.service_procs):
@@ -443,6 +473,10 @@ class Fleet:
             try:
                 s = json.loads(self.summary_path(robot_id).read_text(encoding="utf-8"))
             except (OSError, ValueError):
+                if proc.returncode() == 2 and proc.module == "khepera_rt.cli":
+                    lines.append(f"{robot_id}: did not start: {_last_line(proc.text())}")
+                    all_stopped = False
+                    continue
                 lines.append(
                     f"{robot_id}: serve {describe_exit(proc.returncode())} before its summary: "
                     f"no acknowledgement of its motors stopped{ckpt} (log: {proc.log})"
@@ -464,6 +498,59 @@ class Fleet:
 def _last_line(text: str) -> str:
     lines = [line for line in text.splitlines() if line.strip()]
     return lines[-1] if lines else "no output"
+
+
+def run_worker(argvs: list[list[str]]) -> int:
+    """``python -m khepera_rt.fleet --worker JSON``: the serves of ``argvs`` (each a
+    ``serve ...`` command line) on one asyncio loop; a stop signal stops them all, each stopping
+    its motors.  The exit status is the worst of theirs."""
+    import asyncio
+    import logging
+
+    from khepera_rt import serve
+
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")  # fmt: skip
+    parser = argparse.ArgumentParser(prog="khepera-rt serve")
+    serve.add_arguments(parser)
+    jobs = []
+    for argv in argvs:
+        ns = parser.parse_args(argv[1:])
+        jobs.append((ns.robot_id, serve.build_config(ns), ns))
+
+    async def run_all() -> list[Any]:
+        loop = asyncio.get_running_loop()
+        stoppers: list[Any] = []
+        said: list[str] = []
+
+        def stop_all(name: str) -> None:
+            said.append(name)
+            for stop in stoppers:
+                stop(name)
+
+        for sig in serve.STOP_SIGNALS:
+            loop.add_signal_handler(sig, stop_all, sig.name)
+
+        async def one(config: Any, ns: argparse.Namespace) -> int:
+            mine: list[Any] = []
+            task = asyncio.ensure_future(serve.serve(config, ns, mine))
+            await asyncio.sleep(0)  # serve has appended its stop callback
+            stoppers.extend(mine)
+            for name in said:  # a signal that came before this serve was started
+                for stop in mine:
+                    stop(name)
+            return await task
+
+        return await asyncio.gather(*(one(c, ns) for _, c, ns in jobs), return_exceptions=True)
+
+    status = 0
+    for (robot_id, _, _), result in zip(jobs, asyncio.run(run_all()), strict=True):
+        if isinstance(result, BaseException):
+            print(f"khepera-rt serve {robot_id}: {result}", file=sys.stderr, flush=True)
+            status = max(status, 2 if isinstance(result, serve.StartError) else 1)
+        else:
+            status = max(status, int(result))
+    return status
 
 
 def main(args: argparse.Namespace) -> int:
@@ -520,3 +607,9 @@ def main(args: argparse.Namespace) -> int:
             flush=True,
         )
     return 0 if all_stopped and "start failed" not in stop_reason else 1
+
+
+if __name__ == "__main__":
+    if sys.argv[1:2] != ["--worker"] or len(sys.argv) != 3:
+        sys.exit("usage: python -m khepera_rt.fleet --worker JSON (started by khepera-rt fleet)")
+    sys.exit(run_worker(json.loads(sys.argv[2])))

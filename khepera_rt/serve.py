@@ -296,8 +296,13 @@ class _Resources:
     cleanups: list[Any] = field(default_factory=list)
 
 
-async def serve(config: Config, args: argparse.Namespace) -> int:
-    """Set up, run and shut down one serve; returns the exit status."""
+async def serve(config: Config, args: argparse.Namespace, stoppers: list[Any] | None = None) -> int:
+    """Set up, run and shut down one serve; returns the exit status.
+
+    With ``stoppers`` (several serves on one loop: ``khepera-rt fleet --per-process``) it
+    installs no signal handlers but appends its stop callback (``stop(signal_name)``) there,
+    for the caller's handlers to call.
+    """
 
     res = _Resources()
     loop = asyncio.get_running_loop()
@@ -310,7 +315,9 @@ async def serve(config: Config, args: argparse.Namespace) -> int:
             stop_reason[0] = name
         stop.set()
 
-    for sig in STOP_SIGNALS:
+    if stoppers is not None:
+        stoppers.append(on_signal)
+    for sig in STOP_SIGNALS if stoppers is None else ():
         loop.add_signal_handler(sig, on_signal, sig.name)
     try:
         try:
@@ -403,7 +410,7 @@ async def serve(config: Config, args: argparse.Namespace) -> int:
             status.final(summary)
         return outcome if motors_stopped or outcome else 1
     finally:
-        for sig in STOP_SIGNALS:
+        for sig in STOP_SIGNALS if stoppers is None else ():
             loop.remove_signal_handler(sig)
         await _close(res)
 

@@ -160,3 +160,23 @@ def test_a_killed_robot_leaves_the_others_ticking_and_resumes_alone(tmp_path: Pa
         if session is not None:
             session.close()
         stop(fleet)
+
+
+def test_several_robots_a_process_share_one_loop_and_all_stop(tmp_path: Path) -> None:
+    folder = tmp_path / "fleet"
+    out = subprocess.run(
+        [*KHEPERA_RT, "fleet", "--robots", "3", "--per-process", "2", "--steps", "20",
+         "--dir", str(folder), "--endpoint", f"tcp/127.0.0.1:{free_port()}", "--services", "none",
+         "--seed", "2"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stdout + out.stderr
+    manifest = json.loads((folder / "fleet.json").read_text())["robots"]
+    assert [manifest[r]["process"] for r in robot_ids(3)] == ["worker-01", "worker-01", "worker-02"]
+    assert manifest["khepera-01"]["pid"] == manifest["khepera-02"]["pid"]
+    for robot_id in robot_ids(3):
+        line = next(x for x in out.stdout.splitlines() if x.startswith(f"{robot_id}: "))
+        assert (
+            line.startswith(f"{robot_id}: 20 steps,") and "motors stopped and acknowledged" in line
+        )
+    assert "3 of 3 robots' motors stopped and acknowledged" in out.stdout

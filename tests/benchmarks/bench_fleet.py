@@ -13,8 +13,8 @@ message.  Once every robot publishes, a window of ``--seconds`` is measured:
 Two process layouts (``--layout``):
 
 * ``process``: ``khepera-rt fleet --robots N --services none``: a process per robot;
-* ``loop``: ``--per-process K`` robots in each worker process, their K ``serve`` coroutines on
-  one asyncio loop (each still its own zenoh session and its own simulator process).
+* ``loop``: the same with ``--per-process K``: K robots in each process, their K ``serve``
+  coroutines on one asyncio loop (each still its own zenoh session and simulator process).
 
 ``--outage S`` instead runs ``--robots`` robots (default 4), kills the router with SIGKILL for
 S seconds, starts it again, and prints what the robots did meanwhile: ticks run during the
@@ -30,7 +30,6 @@ Not a test: it asserts nothing.  Figures depend on the load; print the machine b
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
 import os
 import platform
@@ -153,10 +152,9 @@ class Listener:
 
 
 def wait_all(listener: Listener, n: int, timeout: float, procs: list[Any]) -> float:
+    """Until all ``n`` robots publish, or ``timeout`` s (then the ones that do are measured)."""
     start = time.monotonic()
-    while len(listener.seen) < n:
-        if time.monotonic() - start > timeout:
-            raise SystemExit(f"only {len(listener.seen)} of {n} robots published in {timeout} s")
+    while len(listener.seen) < n and time.monotonic() - start < timeout:
         if any(p.poll() is not None for p in procs):
             raise SystemExit(f"a process exited: {[p.args for p in procs if p.poll() is not None]}")
         time.sleep(0.2)
@@ -171,97 +169,39 @@ def serve_argv(robot_id: str, client: Path, arena: str, seed: int) -> list[str]:
             "--status", "off", "--seed", str(seed)]  # fmt: skip
 
 
-def worker(args: argparse.Namespace) -> int:
-    """``--worker``: several robots' serve coroutines on one asyncio loop in this process."""
-    from khepera_rt import serve
-
-    parser = argparse.ArgumentParser()
-    serve.add_arguments(parser)
-    ids = args.worker.split(",")
-    stoppers: list[Any] = []
-
-    async def main() -> None:
-        loop = asyncio.get_running_loop()
-        # each serve installs its own stop handlers: keep them all, call them all
-        loop.add_signal_handler = lambda sig, cb, *a: stoppers.append((cb, a))  # type: ignore
-        loop.remove_signal_handler = lambda sig: True  # type: ignore
-        signal.signal(
-            signal.SIGINT, lambda *_: [loop.call_soon_threadsafe(cb, *a) for cb, a in stoppers]
-        )
-        runs = []
-        for i, rid in enumerate(ids):
-            ns = parser.parse_args(
-                [
-                    *serve_argv(rid, Path(args.client), args.arena, args.seed + i)[1:],
-                    "--summary",
-                    str(Path(args.folder) / f"{rid}.summary.json"),
-                ]
-            )
-            runs.append(serve.serve(serve.build_config(ns), ns))
-        await asyncio.gather(*runs)
-
-    asyncio.run(main())
-    return 0
-
-
-def start_process_layout(
-    n: int, folder: Path, endpoint: str, arena: str
+def start_fleet(
+    n: int, per: int, folder: Path, endpoint: str, args: argparse.Namespace
 ) -> tuple[list[Any], dict[str, Any]]:
+    """``khepera-rt fleet --robots n --per-process per``; its processes' pids once started."""
+    log = folder.parent / f"fleet-{n}.log"
     fleet = subprocess.Popen(
         [*KHEPERA_RT, "fleet", "--robots", str(n), "--dir", str(folder), "--endpoint", endpoint,
-         "--services", "none", "--arena", arena, "--seed", "1"],
-        stdout=(folder.parent / f"fleet-{n}.log").open("wb"), stderr=subprocess.STDOUT,
+         "--services", "none", "--arena", args.arena, "--seed", "1", "--per-process", str(per),
+         "--start-interval", str(args.start_interval)],
+        stdout=log.open("wb"), stderr=subprocess.STDOUT,
     )  # fmt: skip
     deadline = time.monotonic() + 600
     while not (folder / "fleet.json").exists():
         if fleet.poll() is not None or time.monotonic() > deadline:
-            raise SystemExit(
-                f"the fleet did not start: {(folder.parent / f'fleet-{n}.log').read_text()}"
-            )
+            raise SystemExit(f"the fleet did not start: {log.read_text()}")
         time.sleep(0.2)
     manifest = json.loads((folder / "fleet.json").read_text())
     pids = {
         "router": [manifest["router"]["pid"]],
-        "serve": [r["pid"] for r in manifest["robots"].values()],
+        "serve": sorted({r["pid"] for r in manifest["robots"].values()}),
     }
     return [fleet], pids
-
-
-def start_loop_layout(
-    n: int, per: int, folder: Path, endpoint: str, arena: str
-) -> tuple[list[Any], dict[str, Any]]:
-    folder.mkdir(parents=True, exist_ok=True)
-    log = (folder / "router.log").open("wb")
-    router = subprocess.Popen(
-        [*KHEPERA_RT, "router", "--listen", endpoint], stdout=log, stderr=subprocess.STDOUT
-    )
-    while "router ready" not in (folder / "router.log").read_text():
-        time.sleep(0.05)
-    client = folder / "zenoh-client.json5"
-    client.write_text(json.dumps(router_mod.client_config(endpoint)))
-    ids = [f"khepera-{i:03d}" for i in range(1, n + 1)]
-    workers = []
-    for k in range(0, n, per):
-        chunk = ids[k : k + per]
-        workers.append(subprocess.Popen(
-            [sys.executable, __file__, "--worker", ",".join(chunk), "--client", str(client),
-             "--arena", arena, "--folder", str(folder), "--seed", str(1 + k)],
-            stdout=(folder / f"worker-{k}.log").open("wb"), stderr=subprocess.STDOUT,
-        ))  # fmt: skip
-    return [router, *workers], {"router": [router.pid], "serve": [w.pid for w in workers]}
 
 
 def measure(args: argparse.Namespace, n: int, layout: str) -> dict[str, Any]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     folder = Path(tempfile.mkdtemp(prefix=f"bench-fleet-{layout}-{n}-")) / "fleet"
-    if layout == "process":
-        procs, pids = start_process_layout(n, folder, endpoint, args.arena)
-    else:
-        procs, pids = start_loop_layout(n, args.per_process, folder, endpoint, args.arena)
+    per = 1 if layout == "process" else args.per_process
+    procs, pids = start_fleet(n, per, folder, endpoint, args)
     listener = Listener(endpoint)
-    result: dict[str, Any] = {"robots": n, "layout": layout}
+    result: dict[str, Any] = {"robots": n, "layout": f"{per} robot(s) a process"}
     try:
-        result["startup_s"] = wait_all(listener, n, 900, procs)
+        result["startup_s"] = round(wait_all(listener, n, args.startup, procs), 1)
         time.sleep(args.settle)
         sims = [c for p in pids["serve"] for c in children(p)]
         groups = {"serve": pids["serve"], "sim": sims, "router": pids["router"]}
@@ -284,6 +224,7 @@ def measure(args: argparse.Namespace, n: int, layout: str) -> dict[str, Any]:
             seconds=round(span, 1),
             load_average=round((load0 + os.getloadavg()[0]) / 2, 2),
             robots_heard=len(p99),
+            robots_not_started=n - len(listener.seen),
             ticks_per_robot=round(float(np.mean([len(v) for v in late.values()])), 1),
             p99_ms_median=round(float(np.median(list(p99.values()))) * 1e3, 2),
             p99_ms_worst=round(max(p99.values()) * 1e3, 2),
@@ -300,25 +241,21 @@ def measure(args: argparse.Namespace, n: int, layout: str) -> dict[str, Any]:
         )
     finally:
         listener.close()
-        stop_all(procs, layout)
+        stop_all(procs)
     summaries = [json.loads(p.read_text()) for p in folder.glob("*.summary.json")]
     result["motors_acknowledged"] = f"{sum(1 for s in summaries if s.get('motors_stopped'))} of {n}"
     return result
 
 
-def stop_all(procs: list[Any], layout: str) -> None:
-    """The robots first (SIGINT: motors stopped, acknowledged), the router last."""
-    robots = procs if layout == "process" else procs[1:]  # the fleet stops its own router
-    for p in robots:
+def stop_all(procs: list[Any]) -> None:
+    """Ctrl-C to the fleet: it stops the robots (motors acknowledged), then its router."""
+    for p in procs:
         p.send_signal(signal.SIGINT)
-    for p in robots:
+    for p in procs:
         try:
-            p.wait(180)
+            p.wait(300)
         except subprocess.TimeoutExpired:
             p.kill()
-    if layout == "loop":
-        procs[0].send_signal(signal.SIGINT)
-        procs[0].wait(30)
 
 
 # --- the router outage ---------------------------------------------------------------------
@@ -408,18 +345,16 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robots", default="10,50,100", help="comma-separated fleet sizes")
     parser.add_argument("--layout", choices=("process", "loop", "both"), default="process")
-    parser.add_argument("--per-process", type=int, default=10, help="robots a loop worker runs")
+    parser.add_argument("--per-process", type=int, default=10, help="robots a loop process runs")
     parser.add_argument("--seconds", type=float, default=30.0, help="measured window, s")
     parser.add_argument("--settle", type=float, default=5.0, help="wait once all publish, s")
     parser.add_argument("--arena", default="default")
     parser.add_argument("--outage", type=float, help="the router outage figure instead")
-    parser.add_argument("--worker", help=argparse.SUPPRESS)
-    parser.add_argument("--client", help=argparse.SUPPRESS)
-    parser.add_argument("--folder", help=argparse.SUPPRESS)
-    parser.add_argument("--seed", type=int, default=1, help=argparse.SUPPRESS)
+    parser.add_argument("--startup", type=float, default=300.0,
+                        help="longest wait for every robot to publish, s")  # fmt: skip
+    parser.add_argument("--start-interval", type=float, default=0.1,
+                        help="the fleet's --start-interval, s")  # fmt: skip
     args = parser.parse_args()
-    if args.worker:
-        return worker(args)
     if args.outage:
         outage(args)
         return 0
