@@ -137,7 +137,9 @@ _PRIVATE_KEY_FIELDS: Final = (
 """zenoh config fields that name a private key file."""
 
 
-def check_secrets_private(path: Path, conf: zenoh.Config) -> None:
+def check_secrets_private(
+    path: Path, conf: zenoh.Config, setting: str = "bus.zenoh_config"
+) -> None:
     """Refuse a zenoh config that holds a password, or names a private key, readable by others.
 
     A password in a client file, or a TLS key, that the group or everyone can read lets any
@@ -158,7 +160,7 @@ def check_secrets_private(path: Path, conf: zenoh.Config) -> None:
         mode = secret.stat().st_mode & 0o777
         if mode & 0o077:
             raise BusError(
-                f"bus.zenoh_config: {secret} holds {what} and is readable by others "
+                f"{setting}: {secret} holds {what} and is readable by others "
                 f"(mode {mode:04o}); make it private: chmod 600 {secret}"
             )
 
@@ -172,6 +174,19 @@ def _enable_timestamping(conf: zenoh.Config, what: str) -> None:
         raise BusError(f"bus.zenoh_config: {what}: cannot enable timestamping: {exc}") from None
 
 
+def load_config_file(path: Path, what: str) -> zenoh.Config:
+    """A zenoh JSON5 file whose secrets are private; :class:`BusError` naming ``what`` (the
+    setting or flag that named it) and the file otherwise."""
+    if not path.is_file():
+        raise BusError(f"{what}: no such file {path}")
+    try:
+        conf = zenoh.Config.from_file(str(path))
+    except Exception as exc:  # zenoh raises its own ZError for a bad file
+        raise BusError(f"{what}: {path}: not a usable zenoh config: {exc}") from None
+    check_secrets_private(path, conf, what)
+    return conf
+
+
 def zenoh_config(bus: BusConfig, role: Role = "serve") -> zenoh.Config:
     """The zenoh configuration of ``role``: ``bus.zenoh_config`` if given, else loopback-only.
 
@@ -180,13 +195,7 @@ def zenoh_config(bus: BusConfig, role: Role = "serve") -> zenoh.Config:
     """
     if bus.zenoh_config:
         path = Path(bus.zenoh_config)
-        if not path.is_file():
-            raise BusError(f"bus.zenoh_config: no such file {path}")
-        try:
-            conf = zenoh.Config.from_file(str(path))
-        except Exception as exc:  # zenoh raises its own ZError for a bad file
-            raise BusError(f"bus.zenoh_config: {path}: not a usable zenoh config: {exc}") from None
-        check_secrets_private(path, conf)
+        conf = load_config_file(path, "bus.zenoh_config")
         _enable_timestamping(conf, str(path))
         return conf
     conf = zenoh.Config()

@@ -98,20 +98,14 @@ def router_config(path: str | None, listen: list[str] | None) -> Any:
     :class:`RouterError` for a missing or unusable file or a mode other than router."""
     import zenoh
 
-    from khepera_rt.bus import BusError, check_secrets_private
+    from khepera_rt.bus import BusError, load_config_file
 
     if path is None:
         conf = zenoh.Config.from_json5(json.dumps(DEFAULT_CONFIG))
     else:
         file = Path(path)
-        if not file.is_file():
-            raise RouterError(f"--zenoh-config: no such file {file}")
         try:
-            conf = zenoh.Config.from_file(str(file))
-        except Exception as exc:  # zenoh raises its own ZError for a bad file
-            raise RouterError(f"--zenoh-config: {file}: not a usable zenoh config: {exc}") from None
-        try:
-            check_secrets_private(file, conf)
+            conf = load_config_file(file, "--zenoh-config")
         except BusError as exc:
             raise RouterError(str(exc)) from None
         try:

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from test_checkpoint_helpers import free_port
-from test_router import States, client_session, wait_until
+from test_router import States, client_session, stop, wait_until
 
 from khepera_rt import checkpoint
 from khepera_rt.fleet import robot_ids
@@ -27,16 +27,6 @@ KHEPERA_RT = [sys.executable, "-m", "khepera_rt.cli"]
 def checkpoint_steps(folder: Path, robot_id: str) -> list[int]:
     names = [checkpoint.CheckpointName.parse(p.name) for p in folder.glob("*.ckpt")]
     return sorted(n.step for n in names if n is not None and n.robot_id == robot_id)
-
-
-def stop(proc: subprocess.Popen[bytes]) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(60)
-        except subprocess.TimeoutExpired:
-            proc.kill()  # its children get SIGTERM from the kernel (PR_SET_PDEATHSIG)
-            proc.wait(10)
 
 
 def test_robot_ids() -> None:

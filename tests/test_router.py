@@ -43,6 +43,18 @@ def wait_until(cond: Callable[[], bool], timeout: float, what: str, *procs: Any)
         time.sleep(0.05)
 
 
+def stop(proc: subprocess.Popen[bytes], grace: float = 60) -> None:
+    """SIGINT (serve, the router and the fleet stop cleanly on it), SIGKILL after ``grace`` s
+    (a fleet's children then get SIGTERM from the kernel: PR_SET_PDEATHSIG)."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(grace)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(10)
+
+
 def start_router(endpoint: str, log: Path) -> subprocess.Popen[bytes]:
     """``khepera-rt router --listen endpoint``, once it says it is ready.  A port just freed by
     a killed router may still be taken for a moment: up to 20 tries, 0.25 s apart."""
@@ -181,13 +193,7 @@ def test_a_robot_ticks_on_while_its_router_is_away_and_publishes_again(tmp_path:
         if session is not None:
             session.close()
         for proc in reversed(procs):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(20)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait(5)
+            stop(proc)
 
 
 def test_router_zenohd_missing_is_named() -> None:
