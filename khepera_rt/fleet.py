@@ -50,6 +50,11 @@ STOP_GRACE_S = 20.0
 """How long a serve may take to stop its motors and exit before it is killed, seconds."""
 ROUTER_RESTARTS = 3
 """Router restarts within one fleet run before the fleet gives up on it and stops."""
+ONE_PROCESS_EACH_UP_TO = 10
+LOOP_SIZE = 10
+"""The default process layout, from bench_fleet.py on 2 cores: up to 10 robots a process each
+(isolation: a kill -9 takes one robot down) held the tick as well as 10 on one loop; at 50,
+a process each missed ticks (p99 12-17 ms) and 10 a loop did not (0 missed)."""
 _POLL_S = 0.2
 _TCP = re.compile(r"^tcp/(?P<host>[^:/]+|\[[0-9a-fA-F:]+\]):(?P<port>\d{1,5})$")
 
@@ -95,9 +100,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="the dashboard's web page (default 127.0.0.1:8080)",
     )  # fmt: skip
     parser.add_argument(
-        "--per-process", type=int, default=1, metavar="K",
-        help="robots a process runs, their serves on one asyncio loop (default 1: a process "
-        "per robot; bench_fleet.py measures both)",
+        "--per-process", type=int, metavar="K",
+        help="robots a process runs, their serves on one asyncio loop (default: 1 up to "
+        f"{ONE_PROCESS_EACH_UP_TO} robots, a process per robot; {LOOP_SIZE} beyond, which held "
+        "50 robots on 2 cores where a process each missed ticks: README, 'A fleet')",
     )  # fmt: skip
     parser.add_argument(
         "--start-interval", type=float, default=0.1, metavar="S",
@@ -242,6 +248,8 @@ class Fleet:
         """Each robot's process: its own serve, or a worker running several (--per-process)."""
         self.reported: set[str] = set()
         self.router_restarts = 0
+        if args.per_process is None:
+            args.per_process = 1 if args.robots <= ONE_PROCESS_EACH_UP_TO else LOOP_SIZE
 
     # --- the command lines -------------------------------------------------------------
 
