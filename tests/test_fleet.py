@@ -170,3 +170,37 @@ def test_several_robots_a_process_share_one_loop_and_all_stop(tmp_path: Path) ->
             line.startswith(f"{robot_id}: 20 steps,") and "motors stopped and acknowledged" in line
         )
     assert "3 of 3 robots' motors stopped and acknowledged" in out.stdout
+
+
+def test_a_router_that_dies_is_started_again_and_the_robots_publish_again(tmp_path: Path) -> None:
+    folder = tmp_path / "fleet"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    log = tmp_path / "fleet.log"
+    with log.open("wb") as out:
+        fleet = subprocess.Popen(
+            [*KHEPERA_RT, "fleet", "--robots", "2", "--dir", str(folder), "--endpoint", endpoint,
+             "--services", "none", "--seed", "7"],
+            stdout=out, stderr=subprocess.STDOUT,
+        )  # fmt: skip
+    session = None
+    ids = robot_ids(2)
+    try:
+        wait_until(lambda: (folder / "fleet.json").exists(), 60, "the fleet's manifest", fleet)
+        session = client_session(endpoint)
+        states = States(session)
+        wait_until(lambda: all(states.last(r) >= 5 for r in ids), 60, "both robots", fleet)
+        first_router = json.loads((folder / "fleet.json").read_text())["router"]["pid"]
+        subprocess.run(["kill", "-9", str(first_router)], check=True, timeout=10)
+        before = {r: states.last(r) for r in ids}
+        wait_until(lambda: "starting it again" in log.read_text(), 20, "the router restart", fleet)
+        wait_until(lambda: all(states.last(r) > before[r] + 5 for r in ids), 30,
+                   "states through the new router", fleet)  # fmt: skip
+        again = json.loads((folder / "fleet.json").read_text())["router"]["pid"]
+        assert again != first_router
+        fleet.send_signal(signal.SIGINT)
+        assert fleet.wait(60) == 0, log.read_text()
+        assert "2 of 2 robots' motors stopped and acknowledged" in log.read_text()
+    finally:
+        if session is not None:
+            session.close()
+        stop(fleet)
