@@ -364,7 +364,10 @@ class Fleet:
 
     def start_router(self) -> None:
         self.router.start()
-        self.wait_for(self.router, "router ready", lambda: False)
+        try:
+            self.wait_for(self.router, "router ready", lambda: False)
+        except FleetError as exc:
+            raise FleetError(f"{exc}; the fleet's router listens where --endpoint says") from None
 
     def wait_for(self, proc: Proc, text: str, stopping: Any) -> None:
         deadline = time.monotonic() + READY_TIMEOUT_S
@@ -614,6 +617,8 @@ def main(args: argparse.Namespace) -> int:
             f"{len(lines)} robots' motors stopped and acknowledged; folder {folder}",
             flush=True,
         )
+    if not fleet.robots:
+        return 2  # nothing was started: the line above says why
     return 0 if all_stopped and "start failed" not in stop_reason else 1
 
 

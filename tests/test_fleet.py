@@ -204,3 +204,21 @@ def test_a_router_that_dies_is_started_again_and_the_robots_publish_again(tmp_pa
         if session is not None:
             session.close()
         stop(fleet)
+
+
+def test_a_taken_router_port_is_named_and_no_robot_starts(tmp_path: Path) -> None:
+    import socket
+
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        port = held.getsockname()[1]
+        out = subprocess.run(
+            [*KHEPERA_RT, "fleet", "--robots", "2", "--dir", str(tmp_path),
+             "--endpoint", f"tcp/127.0.0.1:{port}"],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert "the router exited (exit status 2) before it was ready" in out.stdout
+    assert "Address already in use" in out.stdout and "--endpoint" in out.stdout
+    assert not list(tmp_path.glob("khepera-0*.log"))  # no robot was started
