@@ -30,6 +30,7 @@ import contextlib
 import ctypes
 import json
 import re
+import shlex
 import signal
 import subprocess
 import sys
@@ -55,6 +56,7 @@ LOOP_SIZE = 10
 """The default process layout, from bench_fleet.py on 2 cores: up to 10 robots a process each
 (isolation: a kill -9 takes one robot down) held the tick as well as 10 on one loop; at 50,
 a process each missed ticks (p99 12-17 ms) and 10 a loop did not (0 missed)."""
+LOOPBACK = ("127.0.0.1", "localhost", "[::1]")
 _POLL_S = 0.2
 _TCP = re.compile(r"^tcp/(?P<host>[^:/]+|\[[0-9a-fA-F:]+\]):(?P<port>\d{1,5})$")
 
@@ -283,7 +285,7 @@ class Fleet:
 
     def restart_command(self, index: int, robot_id: str) -> str:
         argv = self.serve_argv(index, robot_id, resume="checkpoint" in self.services)
-        return " ".join(["khepera-rt", *argv])
+        return shlex.join(["khepera-rt", *argv])
 
     # --- checks, before anything starts ---------------------------------------------------
 
@@ -303,6 +305,13 @@ class Fleet:
         if m is None or not 0 < int(m["port"]) < 65536:
             raise FleetError(
                 f"--endpoint: {a.endpoint!r} is not tcp/HOST:PORT (e.g. tcp/127.0.0.1:7447)"
+            )
+        if m["host"] not in LOOPBACK:
+            raise FleetError(
+                f"--endpoint: {m['host']} is not loopback: the fleet's router has no access "
+                "control, so anyone who reaches it could publish as any robot; it listens on "
+                "127.0.0.1 (or localhost, [::1]) only. For several hosts see deploy/README.md, "
+                "'A fleet of real robots' (a secured router)"
             )
         if "dashboard" in self.services:
             host, _, port = a.dashboard_listen.rpartition(":")

@@ -41,6 +41,11 @@ def test_fleet_refuses_bad_flags_naming_them(tmp_path: Path) -> None:
         (["--robots", "2", "--arena", "nowhere"], "--arena: nowhere: no such shipped arena"),
         (["--robots", "2", "--endpoint", "udp/1.2.3.4"], "--endpoint: 'udp/1.2.3.4' is not"),
         (["--robots", "2", "--steps", "0"], "--steps: must be at least 1, got 0"),
+        (
+            ["--robots", "2", "--endpoint", "tcp/0.0.0.0:7447"],
+            "--endpoint: 0.0.0.0 is not loopback",
+        ),
+        (["--robots", "2", "--per-process", "0"], "--per-process: must be 1 to 999, got 0"),
     ]:
         out = subprocess.run([*KHEPERA_RT, "fleet", "--dir", str(tmp_path), *argv],
                              capture_output=True, text=True, timeout=60)  # fmt: skip
