@@ -9,6 +9,7 @@ alone from the checkpoint service.
 from __future__ import annotations
 
 import json
+import re
 import shlex
 import signal
 import subprocess
@@ -55,30 +56,52 @@ def test_fleet_refuses_bad_flags_naming_them(tmp_path: Path) -> None:
 
 
 def test_fleet_runs_two_robots_with_the_services_and_stops_them(tmp_path: Path) -> None:
+    import urllib.request
+
     folder = tmp_path / "fleet"
-    out = subprocess.run(
-        [*KHEPERA_RT, "fleet", "--robots", "2", "--steps", "30", "--dir", str(folder),
-         "--endpoint", f"tcp/127.0.0.1:{free_port()}", "--services", "checkpoint,monitor,dashboard",
-         "--dashboard-listen", "127.0.0.1:0", "--set", "runtime.weights_every=10", "--seed", "1"],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
-    assert out.returncode == 0, out.stdout + out.stderr
-    lines = {line.split(":")[0]: line for line in out.stdout.splitlines()}
-    for robot_id in ("khepera-01", "khepera-02"):
+    log = tmp_path / "fleet.log"
+    with log.open("wb") as out:
+        fleet = subprocess.Popen(
+            [*KHEPERA_RT, "fleet", "--robots", "2", "--dir", str(folder),
+             "--endpoint", f"tcp/127.0.0.1:{free_port()}",
+             "--services", "checkpoint,monitor,dashboard", "--dashboard-listen", "127.0.0.1:0",
+             "--set", "runtime.weights_every=10", "--seed", "1"],
+            stdout=out, stderr=subprocess.STDOUT,
+        )  # fmt: skip
+    ids = robot_ids(2)
+    try:
+        wait_until(lambda: "dashboard: http://" in log.read_text(), 60, "the dashboard", fleet)
+        url = re.search(r"dashboard: (http://\S+?)/?;", log.read_text())
+        assert url, log.read_text()
+
+        def dashboard_sees_both() -> bool:
+            with urllib.request.urlopen(f"{url[1]}/api/health", timeout=5) as reply:
+                return bool(json.loads(reply.read())["alive"] == 2)
+
+        wait_until(dashboard_sees_both, 30, "both robots alive on the dashboard", fleet)
+        wait_until(lambda: all(len(checkpoint_steps(folder / "checkpoints", r)) >= 2 for r in ids),
+                   60, "two checkpoints of each robot", fleet)  # fmt: skip
+        fleet.send_signal(signal.SIGINT)
+        assert fleet.wait(60) == 0, log.read_text()
+    finally:
+        stop(fleet)
+    text = log.read_text()
+    lines = {line.split(":")[0]: line for line in text.splitlines()}
+    for robot_id in ids:
         stored = checkpoint_steps(folder / "checkpoints", robot_id)
-        assert stored == [10, 20, 30], (robot_id, stored)
-        line = lines[robot_id]
-        assert line.startswith(f"{robot_id}: 30 steps,"), line
-        assert "motors stopped and acknowledged, 3 checkpoints stored (steps done)" in line
         summary = json.loads((folder / f"{robot_id}.summary.json").read_text())
-        assert summary["motors_stopped"] is True and summary["steps"] == 30
-    assert "2 of 2 robots' motors stopped and acknowledged" in out.stdout
+        assert summary["motors_stopped"] is True and summary["stop_reason"] == "SIGINT"
+        # every 10 ticks, and the last tick's snapshot at the stop
+        assert stored[:2] == [10, 20] and stored[-1] == summary["steps"], (robot_id, stored)
+        line = lines[robot_id]
+        assert line.startswith(f"{robot_id}: {summary['steps']} steps,"), line
+        assert f"motors stopped and acknowledged, {len(stored)} checkpoints stored (SIGINT)" in line
+    assert "2 of 2 robots' motors stopped and acknowledged" in text
     # the monitor's recorder saw both robots through the router
     keys = {json.loads(line)["key"] for line in (folder / "record.jsonl").read_text().splitlines()}
     assert {"khepera/khepera-01/state", "khepera/khepera-02/state"} <= keys
-    assert "http://127.0.0.1:" in out.stdout  # the dashboard's page, as the fleet printed it
     manifest = json.loads((folder / "fleet.json").read_text())
-    assert set(manifest["robots"]) == {"khepera-01", "khepera-02"}
+    assert set(manifest["robots"]) == set(ids)
     assert set(manifest["services"]) == {"checkpoint", "monitor", "dashboard"}
 
 
