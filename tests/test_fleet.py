@@ -30,6 +30,25 @@ def checkpoint_steps(folder: Path, robot_id: str) -> list[int]:
     return sorted(n.step for n in names if n is not None and n.robot_id == robot_id)
 
 
+def start_fleet(tmp_path: Path, *flags: str) -> tuple[subprocess.Popen[bytes], Path, str, Path]:
+    """``khepera-rt fleet *flags`` on a free loopback port, its output in a log, once its
+    manifest is written: the process, its folder, the router's endpoint and the log."""
+    folder = tmp_path / "fleet"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    log = tmp_path / "fleet.log"
+    with log.open("wb") as out:
+        fleet = subprocess.Popen(
+            [*KHEPERA_RT, "fleet", "--dir", str(folder), "--endpoint", endpoint, *flags],
+            stdout=out, stderr=subprocess.STDOUT,
+        )  # fmt: skip
+    try:
+        wait_until(lambda: (folder / "fleet.json").exists(), 60, "the fleet's manifest", fleet)
+    except AssertionError:
+        stop(fleet)
+        raise
+    return fleet, folder, endpoint, log
+
+
 def test_robot_ids() -> None:
     assert robot_ids(3) == ["khepera-01", "khepera-02", "khepera-03"]
     assert robot_ids(100)[0] == "khepera-001" and robot_ids(100)[-1] == "khepera-100"
@@ -58,16 +77,10 @@ def test_fleet_refuses_bad_flags_naming_them(tmp_path: Path) -> None:
 def test_fleet_runs_two_robots_with_the_services_and_stops_them(tmp_path: Path) -> None:
     import urllib.request
 
-    folder = tmp_path / "fleet"
-    log = tmp_path / "fleet.log"
-    with log.open("wb") as out:
-        fleet = subprocess.Popen(
-            [*KHEPERA_RT, "fleet", "--robots", "2", "--dir", str(folder),
-             "--endpoint", f"tcp/127.0.0.1:{free_port()}",
-             "--services", "checkpoint,monitor,dashboard", "--dashboard-listen", "127.0.0.1:0",
-             "--set", "runtime.weights_every=10", "--seed", "1"],
-            stdout=out, stderr=subprocess.STDOUT,
-        )  # fmt: skip
+    fleet, folder, _, log = start_fleet(
+        tmp_path, "--robots", "2", "--services", "checkpoint,monitor,dashboard",
+        "--dashboard-listen", "127.0.0.1:0", "--set", "runtime.weights_every=10", "--seed", "1",
+    )  # fmt: skip
     ids = robot_ids(2)
     try:
         wait_until(lambda: "dashboard: http://" in log.read_text(), 60, "the dashboard", fleet)
@@ -106,20 +119,13 @@ def test_fleet_runs_two_robots_with_the_services_and_stops_them(tmp_path: Path) 
 
 
 def test_a_killed_robot_leaves_the_others_ticking_and_resumes_alone(tmp_path: Path) -> None:
-    folder = tmp_path / "fleet"
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    log = tmp_path / "fleet.log"
-    with log.open("wb") as out:
-        fleet = subprocess.Popen(
-            [*KHEPERA_RT, "fleet", "--robots", "3", "--dir", str(folder), "--endpoint", endpoint,
-             "--set", "runtime.weights_every=10", "--seed", "5"],
-            stdout=out, stderr=subprocess.STDOUT,
-        )  # fmt: skip
+    fleet, folder, endpoint, log = start_fleet(
+        tmp_path, "--robots", "3", "--set", "runtime.weights_every=10", "--seed", "5"
+    )
     session = None
     ids = robot_ids(3)
     others = [ids[0], ids[2]]
     try:
-        wait_until(lambda: (folder / "fleet.json").exists(), 60, "the fleet's manifest", fleet)
         session = client_session(endpoint)
         states = States(session)
         wait_until(
@@ -201,19 +207,12 @@ def test_several_robots_a_process_share_one_loop_and_all_stop(tmp_path: Path) ->
 
 
 def test_a_router_that_dies_is_started_again_and_the_robots_publish_again(tmp_path: Path) -> None:
-    folder = tmp_path / "fleet"
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    log = tmp_path / "fleet.log"
-    with log.open("wb") as out:
-        fleet = subprocess.Popen(
-            [*KHEPERA_RT, "fleet", "--robots", "2", "--dir", str(folder), "--endpoint", endpoint,
-             "--services", "none", "--seed", "7"],
-            stdout=out, stderr=subprocess.STDOUT,
-        )  # fmt: skip
+    fleet, folder, endpoint, log = start_fleet(
+        tmp_path, "--robots", "2", "--services", "none", "--seed", "7"
+    )
     session = None
     ids = robot_ids(2)
     try:
-        wait_until(lambda: (folder / "fleet.json").exists(), 60, "the fleet's manifest", fleet)
         session = client_session(endpoint)
         states = States(session)
         wait_until(lambda: all(states.last(r) >= 5 for r in ids), 60, "both robots", fleet)
