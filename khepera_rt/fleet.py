@@ -55,7 +55,8 @@ ONE_PROCESS_EACH_UP_TO = 10
 LOOP_SIZE = 10
 """The default process layout, from bench_fleet.py on 2 cores: up to 10 robots a process each
 (isolation: a kill -9 takes one robot down) held the tick as well as 10 on one loop; at 50,
-a process each missed ticks (p99 12-17 ms) and 10 a loop did not (0 missed)."""
+over three runs, a process each had a p99 median of 3.0-16.9 ms and missed up to 39 ticks,
+10 a loop 0.62-3.49 ms and none (README, "A fleet, measured")."""
 LOOPBACK = ("127.0.0.1", "localhost", "[::1]")
 _POLL_S = 0.2
 _TCP = re.compile(r"^tcp/(?P<host>[^:/]+|\[[0-9a-fA-F:]+\]):(?P<port>\d{1,5})$")
@@ -105,7 +106,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--per-process", type=int, metavar="K",
         help="robots a process runs, their serves on one asyncio loop (default: 1 up to "
         f"{ONE_PROCESS_EACH_UP_TO} robots, a process per robot; {LOOP_SIZE} beyond, which held "
-        "50 robots on 2 cores where a process each missed ticks: README, 'A fleet')",
+        "50 robots on 2 cores better than a process each: README, 'A fleet, measured')",
     )  # fmt: skip
     parser.add_argument(
         "--start-interval", type=float, default=0.1, metavar="S",
