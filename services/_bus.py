@@ -1,4 +1,5 @@
-"""What both services share: the bus arguments and opening a zenoh session as a client.
+"""What the services share: the bus arguments, opening a zenoh session as a client, and
+stopping on a signal.
 
 A service knows only the published messages (``khepera_rt.messages``) and the bus session
 helper; ``--config`` reads the same TOML file as ``serve`` for its ``[bus]`` section, so one
@@ -9,7 +10,9 @@ from __future__ import annotations
 
 import argparse
 import re
-from typing import TYPE_CHECKING
+import signal
+import threading
+from typing import TYPE_CHECKING, Any
 
 from khepera_rt import config as _config
 
@@ -77,3 +80,20 @@ def open_session(bus: _config.BusConfig) -> zenoh.Session:
     from khepera_rt import bus as _bus
 
     return _bus.open_session(bus, role="client")
+
+
+def stop_on_signals(stop: threading.Event, *signals: int) -> None:
+    """Make each of ``signals`` set ``stop``.
+
+    The handler hands ``stop.set()`` to a short thread of its own instead of calling it. A
+    handler runs in the main thread between two bytecodes, so it can run while that thread
+    holds ``stop``'s own lock inside ``stop.wait()``. ``Event.set()`` would then wait for
+    that lock for ever (it is not reentrant), and the signal would hang the service instead
+    of stopping it.
+    """
+
+    def handler(signum: int, frame: Any) -> None:
+        threading.Thread(target=stop.set, name=f"signal-{signum}", daemon=True).start()
+
+    for sig in signals:
+        signal.signal(sig, handler)

@@ -97,8 +97,7 @@ def main(args: argparse.Namespace) -> int:
         return 2
     service = CheckpointService(args.dir, keep=args.keep, every=args.every, robot_id=args.robot_id)
     stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    _bus.stop_on_signals(stop, signal.SIGTERM, signal.SIGINT)
     try:
         session = _bus.open_session(bus)
     except RuntimeError as exc:  # khepera_rt.bus.BusError: names the endpoint or file

@@ -172,8 +172,7 @@ def main(args: argparse.Namespace) -> int:
     stop = threading.Event()
     # SIGTERM (systemd, kill) and SIGHUP (a closed terminal or ssh session) stop it as q and
     # Ctrl-C do, so an MCAP record gets its footer
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGHUP, lambda *_: stop.set())
+    _bus.stop_on_signals(stop, signal.SIGTERM, signal.SIGHUP)
     try:
         monitor.attach(session)
         if args.once:

@@ -300,8 +300,7 @@ def main(args: argparse.Namespace) -> int:
     robots = [args.robot_id] if args.robot_id else found.robots
     stop = threading.Event()
     # Ctrl-C, SIGTERM and SIGHUP all end the replay between two messages, cleanly
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(sig, lambda *_: stop.set())
+    _bus.stop_on_signals(stop, signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
     from khepera_rt import bus as _kbus
 
     try:
