@@ -15,14 +15,8 @@ from typing import Any, Final
 import numpy as np
 
 from khepera_rt.sim.arena import BODY_RADIUS_MM, Arena
-from khepera_rt.sim.robot import (
-    _N_IR_RAYS,
-    _RAY_ANGLE,
-    _S_ALL,
-    MM_PER_PULSE,
-    SUBSTEP_S,
-    SimulatedKhepera,
-)
+from khepera_rt.sim.engine import _N_IR_RAYS, _RAY_ANGLE, _S_ALL
+from khepera_rt.sim.robot import MM_PER_PULSE, SUBSTEP_S, SimulatedKhepera
 
 MAX_SPEED_MM_S: Final = 127 * MM_PER_PULSE / SUBSTEP_S
 """The fastest the robot drives (127 pulses a 10 ms sub-step): 1016 mm/s."""

@@ -1,0 +1,819 @@
+"""The simulator's engine: R Khepera II robots stepped at once, the one model of the physics.
+
+Units are the robot's own: wheel speeds in pulses per 10 ms (8 mm/s a unit, 0.08 mm a pulse),
+positions in mm, headings in radians counter-clockwise, the body a disc of
+:data:`~khepera_rt.sim.arena.BODY_RADIUS_MM`.  Time is quantised into sub-steps of 10 ms (the
+firmware's speed-control period): a speed set at time ``t`` takes effect at the next sub-step
+boundary, and each sub-step moves the robot along the exact arc of its two (noisy) wheel
+travels.
+
+Position mode (the firmware's ``C``) drives each wheel's counter to its target with the
+motion controller's trapezoidal profile (``J``: a top speed in pulses / 10 ms and an
+acceleration in 1/256 pulse / 10 ms per 10 ms, default 20 and 64): every sub-step the
+wheel's speed moves by at most the acceleration toward the fastest speed from which it can
+still stop on the target, so it speeds up, cruises, brakes and stops there by itself.  The
+sub-steps then move the robot exactly as in speed mode, through the same integration.
+
+Walls stop the robot: each sub-step's translation is swept against the nearby wall segments
+(a moving disc against a segment, solved exactly) and cut at first contact, so the robot
+cannot pass through or tunnel through a wall of any thickness at any speed (at 127 pulses /
+10 ms a sub-step moves 10.2 mm, and the test is a sweep anyway).  Rotation is never blocked
+(the body is round).  Against a wall the wheels slip: the position counters keep counting
+what the wheels turned, as the real robot's encoders do.
+
+Sensors, eight at the real poses (``shared/khepera-protocol.md``):
+
+* IR proximity: three rays per sensor over +-10 degrees (weights 1/4, 1/2, 1/4), each mapped
+  through the K-Team manual's response to white paper (1023 at <= 8 mm, 1000 at 10 mm, 450
+  at 20, ... 80 at 100 mm, fading to 0 at 150 mm) times the surface's reflectance; Gaussian
+  noise of sd ``4 + 3 %``.
+* Ambient light: ``500 - (500 - L(d)) * intensity * max(0, cos a)`` with ``L`` the manual's
+  table for a 50 W lamp (400 at 550 mm, 250 at 200 mm, 100 at 100 mm, 75 at 75 mm), ``d`` the
+  sensor-lamp distance and ``a`` the angle off the sensor's axis; a wall between the sensor
+  and the lamp leaves it dark (500); floor 50; Gaussian noise of sd ``2 + 2 %``.
+* Readings refresh every 20 ms as on the robot: requests within one refresh period get the
+  same reading.
+
+Randomness: wheel and sensor noise come from counter-based streams, one block of 256
+sub-steps (or refresh periods) at a time, each block a generator seeded by
+``SeedSequence(seed, spawn_key=(stream, block))``.  A reading therefore depends only on the
+seed, the pose and the refresh period it is taken in, never on how many requests came
+before it, nor on which other robots share the engine.
+
+:class:`Engine` holds the robots as arrays; :class:`~khepera_rt.sim.robot.SimulatedKhepera`
+is one robot's view of an engine of one (what the firmware, the pty process and the
+in-process transport drive).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any, Final
+
+import numba
+import numpy as np
+from numpy.typing import ArrayLike
+
+from khepera_rt.sim.arena import BODY_RADIUS_MM, SENSOR_HEIGHT_MM, Arena
+
+SUBSTEP_S: Final = 0.01
+"""Integration and speed-control period, seconds."""
+REFRESH_SUBSTEPS: Final = 2
+"""Sensor readings refresh every this many sub-steps (20 ms)."""
+MM_PER_PULSE: Final = 0.08
+WHEEL_BASE_MM: Final = 53.0
+
+SENSOR_POSES: Final = (
+    (10.0, 24.0, 90.0),
+    (19.0, 17.0, 45.0),
+    (25.0, 6.0, 0.0),
+    (25.0, -6.0, 0.0),
+    (19.0, -17.0, -45.0),
+    (10.0, -24.0, -90.0),
+    (-24.0, -10.0, 180.0),
+    (-24.0, 10.0, 180.0),
+)
+"""Sensor (x mm, y mm, heading deg) in the robot's frame: x forward, y to the left."""
+
+IR_TABLE_MM: Final = (0.0, 8.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 80.0, 100.0, 150.0)
+IR_TABLE: Final = (1023.0, 1023.0, 1000.0, 450.0, 275.0, 190.0, 150.0, 125.0, 100.0, 80.0, 0.0)
+"""Proximity reading against white paper at each distance (K-Team manual; 0 past 150 mm)."""
+IR_RAY_OFFSETS_DEG: Final = (-10.0, 0.0, 10.0)
+IR_RAY_WEIGHTS: Final = (0.25, 0.5, 0.25)
+IR_NOISE_SD: Final = (4.0, 0.03)
+"""Proximity noise sd = a + b * reading."""
+
+DARK_LEVEL: Final = 500.0
+LIGHT_FLOOR: Final = 50.0
+LIGHT_TABLE_MM: Final = (0.0, 75.0, 100.0, 200.0, 400.0, 550.0, 900.0, 1500.0, 3000.0)
+LIGHT_TABLE: Final = (50.0, 75.0, 100.0, 250.0, 375.0, 400.0, 450.0, 480.0, 500.0)
+"""Light reading facing a 50 W lamp at each distance (manual's table; fades to dark far off)."""
+LIGHT_NOISE_SD: Final = (2.0, 0.02)
+"""Light noise sd = a + b * reading."""
+
+WHEEL_NOISE_SD: Final = 0.05
+"""Relative sd of each wheel's travel in a sub-step (clipped to [0.5, 1.5])."""
+_WHEEL_CLIP: Final = 1.5
+
+NOISE_BLOCK: Final = 256
+_STREAM_WHEEL: Final = 1
+_STREAM_SENSOR: Final = 2
+
+# Precomputed sensor and ray geometry in the robot frame.
+_SX = np.array([p[0] for p in SENSOR_POSES])
+_SY = np.array([p[1] for p in SENSOR_POSES])
+_SH = np.radians([p[2] for p in SENSOR_POSES])
+_HX, _HY = np.cos(_SH), np.sin(_SH)
+_RAY_SENSOR = np.repeat(np.arange(8), len(IR_RAY_OFFSETS_DEG))
+_RAY_ANGLE = _SH[_RAY_SENSOR] + np.radians(np.tile(IR_RAY_OFFSETS_DEG, 8))
+_RCX, _RCY = np.cos(_RAY_ANGLE), np.sin(_RAY_ANGLE)
+_N_IR_RAYS = len(_RAY_ANGLE)
+_RAY_INDEX = np.arange(_N_IR_RAYS)
+_RAY_WEIGHTS = np.asarray(IR_RAY_WEIGHTS)
+_S_LOCAL = _SX + 1j * _SY
+_S_ALL = np.concatenate((_S_LOCAL[_RAY_SENSOR], _S_LOCAL))
+"""Origins of the 24 IR rays, then of the 8 light rays, in the robot frame."""
+_H_LOCAL = _HX + 1j * _HY
+_H_CONJ = _H_LOCAL.conjugate()
+_R_LOCAL = _RCX + 1j * _RCY
+_SENSOR_REACH = float(np.max(np.hypot(_SX, _SY))) + 1.0
+"""Farthest sensor from the body's centre, mm (plus a margin)."""
+_IR_D = np.asarray(IR_TABLE_MM)
+_IR_V = np.asarray(IR_TABLE)
+_LT_D = np.asarray(LIGHT_TABLE_MM)
+_LT_V = np.asarray(LIGHT_TABLE)
+_NOISE_A = np.array([IR_NOISE_SD[0]] * 8 + [LIGHT_NOISE_SD[0]] * 8)
+_NOISE_B = np.array([IR_NOISE_SD[1]] * 8 + [LIGHT_NOISE_SD[1]] * 8)
+_READING_MAX = np.array([1023.0] * 8 + [512.0] * 8)
+"""Largest proximity and light readings (0..1023, 0..512)."""
+
+PROFILE_DEFAULT: Final = (20, 64)
+"""Position mode's top speed (pulses / 10 ms) and acceleration (1/256 pulse / 10 ms per
+10 ms) after a reset, as ``J`` sets them (K-Team's defaults: 20 and 64)."""
+ACC_UNIT: Final = 1.0 / 256.0
+"""One unit of ``J``'s acceleration, in pulses / 10 ms per 10 ms."""
+
+
+def proximity_response(distance_mm: float | np.ndarray) -> float | np.ndarray:
+    """Noise-free proximity reading of one ray hitting white paper at ``distance_mm``."""
+    out = np.interp(distance_mm, _IR_D, _IR_V, right=0.0)
+    return float(out) if np.ndim(out) == 0 else out
+
+
+def light_response(distance_mm: float, angle_rad: float = 0.0, intensity: float = 1.0) -> float:
+    """Noise-free light reading at ``distance_mm`` from the lamp, ``angle_rad`` off-axis."""
+    drop = (DARK_LEVEL - float(np.interp(distance_mm, _LT_D, _LT_V))) * intensity
+    return max(DARK_LEVEL - drop * max(0.0, math.cos(angle_rad)), LIGHT_FLOOR)
+
+
+def noise_block(seed: int, stream: int, block: int, shape: tuple[int, ...]) -> np.ndarray:
+    """Standard normals of one noise block: a robot's ``stream`` for ``block`` (counter-based)."""
+    seq = np.random.SeedSequence(seed, spawn_key=(stream, block))
+    return np.random.Generator(np.random.PCG64(seq)).standard_normal(shape)
+
+
+def _point_segment_distance(
+    px: np.ndarray, py: np.ndarray, a: np.ndarray, b: np.ndarray
+) -> np.ndarray:
+    """Distances from points (p,) to segments (s,) as a (p, s) array."""
+    d = b - a
+    len2 = np.maximum((d * d).sum(axis=1), 1e-12)
+    rx = px[:, None] - a[:, 0]
+    ry = py[:, None] - a[:, 1]
+    t = np.clip((rx * d[:, 0] + ry * d[:, 1]) / len2, 0.0, 1.0)
+    return np.hypot(rx - t * d[:, 0], ry - t * d[:, 1])
+
+
+def _segments_intersect(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Whether segments p->q (c,) cross segments a->b (s,), as a (c, s) array."""
+
+    def orient(ox: Any, oy: Any, ux: Any, uy: Any, vx: Any, vy: Any) -> Any:
+        return (ux - ox) * (vy - oy) - (uy - oy) * (vx - ox)
+
+    px, py = p[:, 0][:, None], p[:, 1][:, None]
+    qx, qy = q[:, 0][:, None], q[:, 1][:, None]
+    ax, ay, bx, by = a[:, 0], a[:, 1], b[:, 0], b[:, 1]
+    d1 = orient(ax, ay, bx, by, px, py)
+    d2 = orient(ax, ay, bx, by, qx, qy)
+    d3 = orient(px, py, qx, qy, ax, ay)
+    d4 = orient(px, py, qx, qy, bx, by)
+    return (d1 * d2 <= 0) & (d3 * d4 <= 0)
+
+
+_CellWalls = tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None]
+"""Per cell: wall starts, wall vectors (complex), reflectances, shadow mask, heights."""
+
+
+class _ArenaGrid:
+    """Per-cell lists of the walls that matter, precomputed once per arena.
+
+    For each 20 mm cell: a lower bound of the distance to any wall (the motion's broad
+    phase), the segments an IR ray from a body in the cell can reach, and the segments that
+    can stand between a sensor there and the lamp.  ``None`` where there are none.
+    """
+
+    CELL = 20.0
+
+    def __init__(self, arena: Arena) -> None:
+        pts = np.asarray(arena.boundary.points)
+        self.x0, self.y0 = float(pts[:, 0].min()), float(pts[:, 1].min())
+        self.nx = math.ceil((float(pts[:, 0].max()) - self.x0) / self.CELL) + 1
+        self.ny = math.ceil((float(pts[:, 1].max()) - self.y0) / self.CELL) + 1
+        half = self.CELL * math.sqrt(0.5)
+        ix, iy = np.meshgrid(np.arange(self.nx), np.arange(self.ny), indexing="ij")
+        cx = (self.x0 + (ix.ravel() + 0.5) * self.CELL).astype(float)
+        cy = (self.y0 + (iy.ravel() + 0.5) * self.CELL).astype(float)
+        a, b = arena.seg_a, arena.seg_b
+        dist = _point_segment_distance(cx, cy, a, b)
+        self.clear: list[float] = (dist.min(axis=1) - half).tolist()
+        ca = a[:, 0] + 1j * a[:, 1]
+        ce = (b - a)[:, 0] + 1j * (b - a)[:, 1]
+        refl = arena.seg_reflectance
+        ir_reach = BODY_RADIUS_MM + IR_TABLE_MM[-1] + half
+        # A segment can shadow a sensor in the cell only if it comes within (half cell +
+        # sensor reach) of the segment from the cell's centre to the lamp.
+        lamp = np.asarray(arena.lamp, dtype=float)
+        centres = np.stack([cx, cy], axis=1)
+        lamps = np.broadcast_to(lamp, centres.shape)
+        near = np.minimum.reduce([
+            dist,
+            np.broadcast_to(_point_segment_distance(lamp[:1], lamp[1:], a, b), dist.shape),
+            _point_segment_distance(a[:, 0], a[:, 1], centres, lamps).T,
+            _point_segment_distance(b[:, 0], b[:, 1], centres, lamps).T,
+        ])
+        near[_segments_intersect(centres, lamps, a, b)] = 0.0
+        occl = arena.seg_occludes_light
+        shadowing = (near < half + _SENSOR_REACH + 1.0) & occl
+        # Per cell: the walls the IR rays can reach and those that can shadow the lamp,
+        # cast together; ``occludes`` masks the lamp stand off the light rays.
+        heights = arena.seg_height
+        self.walls: list[_CellWalls | None] = []
+        for in_reach, shades in zip(dist < ir_reach, shadowing, strict=True):
+            idx = np.flatnonzero(in_reach | shades)
+            if idx.size == 0:
+                self.walls.append(None)
+                continue
+            r = None if np.all(refl[idx] == 1.0) else refl[idx]
+            o = None if np.all(occl[idx]) else occl[idx]
+            # heights matter only for the walls that can shadow and are not infinitely tall
+            h = heights[idx]
+            hs = None if np.all(np.isinf(h[occl[idx]])) else h
+            self.walls.append((ca[idx], ce[idx], r, o, hs))
+        # The same lists padded to the longest, for the batched sensor model: padding is
+        # masked (``pad_valid``) and neutral (reflectance 1, occluding, infinitely tall).
+        width = max((len(w[0]) for w in self.walls if w is not None), default=1)
+        n_cells = len(self.walls)
+        self.pad_a = np.zeros((n_cells, width), dtype=complex)
+        self.pad_e = np.zeros((n_cells, width), dtype=complex)
+        self.pad_refl = np.ones((n_cells, width))
+        self.pad_occl = np.ones((n_cells, width), dtype=bool)
+        self.pad_height = np.full((n_cells, width), np.inf)
+        self.pad_valid = np.zeros((n_cells, width), dtype=bool)
+        for c, w in enumerate(self.walls):
+            if w is None:
+                continue
+            m = len(w[0])
+            self.pad_a[c, :m], self.pad_e[c, :m] = w[0], w[1]
+            if w[2] is not None:
+                self.pad_refl[c, :m] = w[2]
+            if w[3] is not None:
+                self.pad_occl[c, :m] = w[3]
+            if w[4] is not None:
+                self.pad_height[c, :m] = w[4]
+            self.pad_valid[c, :m] = True
+        self.has_walls = self.pad_valid.any(axis=1)
+        self.pad_n = self.pad_valid.sum(axis=1).astype(np.int64)
+        self.pad_ax = np.ascontiguousarray(self.pad_a.real)
+        self.pad_ay = np.ascontiguousarray(self.pad_a.imag)
+        self.pad_ex = np.ascontiguousarray(self.pad_e.real)
+        self.pad_ey = np.ascontiguousarray(self.pad_e.imag)
+        self.clear_arr = np.asarray(self.clear)
+        lamp_h = SENSOR_HEIGHT_MM if arena.lamp_height is None else arena.lamp_height
+        self.line_base = SENSOR_HEIGHT_MM
+        self.line_rise = lamp_h - SENSOR_HEIGHT_MM
+        self.lamp = complex(*arena.lamp)
+        self.intensity = arena.lamp_intensity
+
+    def cells_of(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """:meth:`cell_of` of arrays of points (truncation toward zero, as ``int()``)."""
+        i = np.clip(np.trunc((x - self.x0) / self.CELL), 0, self.nx - 1).astype(np.int64)
+        j = np.clip(np.trunc((y - self.y0) / self.CELL), 0, self.ny - 1).astype(np.int64)
+        return i * self.ny + j
+
+    def cell_of(self, x: float, y: float) -> int:
+        i = min(max(int((x - self.x0) / self.CELL), 0), self.nx - 1)
+        j = min(max(int((y - self.y0) / self.CELL), 0), self.ny - 1)
+        return i * self.ny + j
+
+
+_GRIDS: dict[int, tuple[Arena, _ArenaGrid]] = {}
+
+
+def grid_for(arena: Arena) -> _ArenaGrid:
+    """The arena's grid, built once per arena object."""
+    # Keyed by identity (arenas are immutable); the arena is held so its id stays unique.
+    hit = _GRIDS.get(id(arena))
+    if hit is None or hit[0] is not arena:
+        if len(_GRIDS) > 32:
+            _GRIDS.clear()
+        hit = (arena, _ArenaGrid(arena))
+        _GRIDS[id(arena)] = hit
+    return hit[1]
+
+
+class Engine:
+    """R simulated robots in one arena, stepped together: the one implementation of the physics.
+
+    The state is a set of arrays over the robots (positions mm, headings rad, wheel speeds in
+    pulses / 10 ms, counters in pulses, the noise caches), and one clock: every robot of an
+    engine is at the same sub-step :attr:`step`.  Each robot has its own seed, so its noise
+    streams, and therefore its motion and readings, are those of a single robot with that
+    seed: robot ``i`` of an engine of R robots behaves exactly as the one robot of an engine
+    of R = 1 given the same commands (``tests/test_sim_engine.py``).  The in-process firmware
+    and the pty process drive R = 1 engines through :class:`~khepera_rt.sim.robot.
+    SimulatedKhepera`; the batched experiment drives one engine of many robots.
+
+    Arenas: ``shared=False`` puts every robot in its own copy of the arena (the runs of an
+    experiment: they never meet).  Robots that share an arena (``shared=True``, later
+    multi-robot work) would see each other as discs of :data:`BODY_RADIUS_MM`; that needs
+    only the pairwise distances of the position arrays, which is why the state is laid out
+    by robot rather than by object.  It is not implemented yet and is refused.
+
+    Work is vectorised over robots and, between walls, over the sub-steps of a chunk (the
+    running sums are sequential accumulations, so every sum is formed in the order of the
+    scalar integration it replaced and the bits are the same).  Only robots near a wall step
+    sub-step by sub-step, for the swept collision test.
+    """
+
+    def __init__(
+        self,
+        arena: Arena,
+        seeds: Sequence[int],
+        *,
+        noise: bool = True,
+        shared: bool = False,
+    ) -> None:
+        if shared:
+            raise NotImplementedError("robots sharing one arena do not see each other yet")
+        if len(seeds) == 0:
+            raise ValueError("an engine needs at least one robot")
+        n = len(seeds)
+        self.arena = arena
+        self.n = n
+        self.seeds = [int(s) for s in seeds]
+        self.noise = noise
+        self.grid = grid_for(arena)
+        self.step = 0
+        """Sub-steps integrated since the start (all robots); time is ``step * SUBSTEP_S``."""
+        self.x = np.zeros(n)
+        self.y = np.zeros(n)
+        self.theta = np.zeros(n)
+        self.speed = np.zeros((n, 2), dtype=np.int64)
+        """Wheel speeds as the robot reports them (``E``), pulses / 10 ms."""
+        self.drive = np.zeros((n, 2))
+        """Wheel speeds the integration uses, pulses / 10 ms (position mode: fractions)."""
+        self.counter = np.zeros((n, 2))
+        """Wheel position counters, pulses."""
+        self.blocked = np.zeros(n, dtype=bool)
+        """A wall stopped the robot's last moving sub-step."""
+        self.position_mode = np.zeros(n, dtype=bool)
+        self.position_target = np.zeros((n, 2))
+        """Counter targets of position mode (``C``), pulses."""
+        self.position_max_speed = np.full((n, 2), PROFILE_DEFAULT[0], dtype=np.int64)
+        self.position_acc = np.full((n, 2), PROFILE_DEFAULT[1], dtype=np.int64)
+        self.profile_speed = np.zeros((n, 2))
+        """Position mode's profile speeds, pulses / 10 ms (not rounded)."""
+        self._wheel_block = np.full(n, -1, dtype=np.int64)
+        self._wheel = np.ones((n, NOISE_BLOCK, 2))
+        self._sensor_block = np.full(n, -1, dtype=np.int64)
+        self._sensor_z = np.zeros((n, NOISE_BLOCK, 16))
+        self.sample_index = np.full(n, -1, dtype=np.int64)
+        """Refresh period of each robot's cached reading (-1: none)."""
+        self.sample = np.zeros((n, 16), dtype=np.int64)
+        """Cached readings: 8 proximity then 8 light."""
+        a, d = arena.seg_a, arena.seg_d
+        length = np.sqrt(arena.seg_len2)
+        # Unit direction and length of each wall for the sweep.
+        self._seg_ax, self._seg_ay = a[:, 0].copy(), a[:, 1].copy()
+        self._seg_ux, self._seg_uy = d[:, 0] / length, d[:, 1] / length
+        self._seg_len = length
+        self._seg_dx, self._seg_dy = d[:, 0].copy(), d[:, 1].copy()
+        self._seg_len2 = arena.seg_len2
+        self._all = np.arange(n)
+
+    # --- commands ---------------------------------------------------------------------------
+
+    def set_speeds(
+        self, left: ArrayLike, right: ArrayLike, robots: np.ndarray | None = None
+    ) -> None:
+        """Speed mode for ``robots`` (default all): wheel speeds in pulses / 10 ms, from the
+        next sub-step on."""
+        idx: Any = self._all if robots is None else robots
+        self.speed[idx, 0] = left
+        self.speed[idx, 1] = right
+        self.drive[idx] = self.speed[idx]
+        self.position_mode[idx] = False
+
+    def set_position_target(self, robot: int, left: float, right: float) -> None:
+        """Position mode (``C``) for one robot: drive each counter to its target, pulses.
+
+        The profile starts from the wheels' present speeds (a move ordered while the robot
+        runs brakes or speeds up from there, it does not jump)."""
+        if not self.position_mode[robot]:
+            self.profile_speed[robot] = self.speed[robot]
+        self.position_mode[robot] = True
+        self.position_target[robot] = (float(left), float(right))
+
+    def place(self, robot: int, x: float, y: float, theta: float) -> None:
+        """Put one robot at a pose (mm, mm, rad), as a hand would (no check here)."""
+        self.x[robot], self.y[robot], self.theta[robot] = float(x), float(y), float(theta)
+        self.blocked[robot] = False
+        self.sample_index[robot] = -1
+
+    # --- motion -----------------------------------------------------------------------------
+
+    def advance_to_step(self, target: int) -> None:
+        """Integrate every robot until ``self.step == target`` (no-op if already there)."""
+        n = target - self.step
+        if n <= 0:
+            return
+        start = self.step
+        pos = self.position_mode
+        if not pos.any():
+            speed_robots, pos_robots = self._all, None
+        else:
+            speed_robots, pos_robots = np.flatnonzero(~pos), np.flatnonzero(pos)
+        if speed_robots.size:
+            s, left = start, n
+            while left > 0:
+                chunk = min(left, 25, NOISE_BLOCK - s % NOISE_BLOCK)
+                self._integrate(speed_robots, s, chunk)
+                s += chunk
+                left -= chunk
+        if pos_robots is not None:
+            # Position mode: the profile sets each sub-step's speeds from the counters.
+            for s in range(start, target):
+                for i in pos_robots.tolist():
+                    self._profile_step(i)
+                self._integrate(pos_robots, s, 1)
+        self.step = target
+
+    def _profile_step(self, i: int) -> None:
+        """Position mode: robot ``i``'s wheel speeds for the next sub-step (pulses / 10 ms)."""
+        speeds = []
+        for w in (0, 1):
+            error = float(self.position_target[i, w] - self.counter[i, w])
+            v = float(self.profile_speed[i, w])
+            a = int(self.position_acc[i, w]) * ACC_UNIT
+            gap = abs(error)
+            # The fastest speed that still stops on the target when it brakes by ``a`` a
+            # sub-step: travelling u, u - a, ... covers about u^2 / 2a + u / 2; and never more
+            # than the gap itself in one sub-step (the last one lands on the target).
+            brake = min(gap, a * (math.sqrt(0.25 + 2.0 * gap / a) - 0.5))
+            want = math.copysign(min(float(self.position_max_speed[i, w]), brake), error)
+            speeds.append(min(max(want, v - a), v + a))
+        self.profile_speed[i] = speeds
+        self.speed[i] = (round(speeds[0]), round(speeds[1]))
+        self.drive[i] = speeds
+
+    def _load_wheel_factors(self, robots: np.ndarray, block: int) -> None:
+        """Make :attr:`_wheel` hold the wheels' noise factors of ``block`` for ``robots``."""
+        stale = robots[self._wheel_block[robots] != block]
+        for i in stale.tolist():
+            z = noise_block(self.seeds[i], _STREAM_WHEEL, block, (NOISE_BLOCK, 2))
+            self._wheel[i] = np.clip(1.0 + WHEEL_NOISE_SD * z, 2.0 - _WHEEL_CLIP, _WHEEL_CLIP)
+            self._wheel_block[i] = block
+
+    def _integrate(self, robots: np.ndarray, s: int, n: int) -> None:
+        """Integrate ``n`` sub-steps from sub-step ``s`` (within one noise block) for the
+        moving ``robots`` at their :attr:`drive` speeds."""
+        if self.noise:
+            self._load_wheel_factors(robots, s // NOISE_BLOCK)
+        g = self.grid
+        _integrate_kernel(
+            robots, s % NOISE_BLOCK, n, self.noise, self.x, self.y, self.theta, self.drive,
+            self.counter, self.blocked, self._wheel, self._seg_ax, self._seg_ay,
+            self._seg_ux, self._seg_uy, self._seg_len, self._seg_dx, self._seg_dy,
+            self._seg_len2, g.clear_arr, g.x0, g.y0, g.CELL, g.nx, g.ny,
+        )  # fmt: skip
+
+    # --- sensors ----------------------------------------------------------------------------
+
+    def read_sensors(self, robots: np.ndarray | None = None) -> np.ndarray:
+        """Readings of this refresh period, shape (k, 16) ints: proximity 0..1023 of the 8
+        sensors, then light 0..512 (a new array)."""
+        idx = self._all if robots is None else robots
+        index = self.step // REFRESH_SUBSTEPS
+        if self.noise:
+            block = index // NOISE_BLOCK
+            due = idx[(self._sensor_block[idx] != block) & (self.sample_index[idx] != index)]
+            for i in due.tolist():
+                self._sensor_z[i] = noise_block(
+                    self.seeds[i], _STREAM_SENSOR, block, (NOISE_BLOCK, 16)
+                )
+                self._sensor_block[i] = block
+        g = self.grid
+        _sample_kernel(
+            idx, index, self.noise, self.x, self.y, self.theta, self._sensor_z,
+            self.sample_index, self.sample, g.x0, g.y0, g.CELL, g.nx, g.ny, g.pad_ax,
+            g.pad_ay, g.pad_ex, g.pad_ey, g.pad_refl, g.pad_occl, g.pad_height, g.pad_n,
+            g.lamp.real, g.lamp.imag, g.intensity, g.line_base, g.line_rise,
+        )  # fmt: skip
+        return self.sample[idx]
+
+    def model(
+        self, x: np.ndarray, y: np.ndarray, th: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The sensor model without noise at poses (mm, mm, rad; arrays of k): proximity and
+        light as floats, shapes (k, 8) each."""
+        g = self.grid
+        k = len(x)
+        out = np.empty((k, 16))
+        for i in range(k):
+            _model_one(
+                float(x[i]), float(y[i]), float(th[i]), g.x0, g.y0, g.CELL, g.nx, g.ny,
+                g.pad_ax, g.pad_ay, g.pad_ex, g.pad_ey, g.pad_refl, g.pad_occl, g.pad_height,
+                g.pad_n, g.lamp.real, g.lamp.imag, g.intensity, g.line_base, g.line_rise,
+                out[i],
+            )  # fmt: skip
+        return out[:, :8], out[:, 8:]
+
+# --- the compiled kernels ---------------------------------------------------------------------
+#
+# Scalar loops over the robots, compiled by numba (no fastmath: every operation is the IEEE
+# operation written, in the order written, as in the scalar Python model they replace, so
+# positions and counters are bit for bit those of that model).  numpy over robots was measured
+# at 31,000 robot-steps a second at R = 60 (the sweep alone is ~60 tiny array operations per
+# sub-step); these loops are what makes a robot-step cost microseconds at any R.
+
+_SA_X = np.ascontiguousarray(_S_ALL.real)
+_SA_Y = np.ascontiguousarray(_S_ALL.imag)
+_H_X = np.ascontiguousarray(_H_LOCAL.real)
+_H_Y = np.ascontiguousarray(_H_LOCAL.imag)
+_R_X = np.ascontiguousarray(_R_LOCAL.real)
+_R_Y = np.ascontiguousarray(_R_LOCAL.imag)
+
+
+@numba.njit(cache=True)
+def _sweep(
+    px: float, py: float, mx: float, my: float, near: np.ndarray, m: int, ax: np.ndarray,
+    ay: np.ndarray, ux: np.ndarray, uy: np.ndarray, length: np.ndarray,
+) -> float:  # fmt: skip
+    """Earliest fraction t in [0, 1] of the move (mx, my) at which the body touches one of the
+    ``m`` walls ``near``; >= 1 when the whole move is free.
+
+    Only contact that the move drives into counts: a body already touching a wall may move
+    along or away from it.
+    """
+    r = BODY_RADIUS_MM
+    r2 = r * r
+    best = 2.0
+    m2 = mx * mx + my * my
+    for kk in range(m):
+        k = near[kk]
+        sux, suy, sl = ux[k], uy[k], length[k]
+        rx = px - ax[k]
+        ry = py - ay[k]
+        # Face of the segment: signed distance along the normal (-uy, ux).
+        s0 = -rx * suy + ry * sux
+        w0 = rx * sux + ry * suy
+        dn = -mx * suy + my * sux
+        if -r <= s0 <= r and 0.0 <= w0 <= sl:
+            if s0 * dn < 0.0:
+                return 0.0
+        else:
+            t = 2.0
+            if s0 > r and dn < 0.0:
+                t = (s0 - r) / -dn
+            elif s0 < -r and dn > 0.0:
+                t = (-r - s0) / dn
+            if t < best:
+                w = w0 + t * (mx * sux + my * suy)
+                if 0.0 <= w <= sl:
+                    best = t
+        # The two end points (corners).
+        for corner in range(2):
+            if corner == 0:
+                fx, fy = rx, ry
+            else:
+                fx, fy = rx - sux * sl, ry - suy * sl
+            c = fx * fx + fy * fy - r2
+            b = fx * mx + fy * my
+            if c <= 0.0:
+                if b < 0.0:
+                    return 0.0
+                continue
+            if b >= 0.0:
+                continue
+            disc = b * b - m2 * c
+            if disc < 0.0:
+                continue
+            t = (-b - math.sqrt(disc)) / m2
+            if t < best:
+                best = t
+    return best
+
+
+@numba.njit(cache=True)
+def _integrate_kernel(
+    robots: np.ndarray, start: int, n: int, noise: bool, xs: np.ndarray, ys: np.ndarray,
+    ths: np.ndarray, drive: np.ndarray, counter: np.ndarray, blocked_out: np.ndarray,
+    wheel: np.ndarray, ax: np.ndarray, ay: np.ndarray, ux: np.ndarray, uy: np.ndarray,
+    length: np.ndarray, dx: np.ndarray, dy: np.ndarray, len2: np.ndarray, clear: np.ndarray,
+    gx0: float, gy0: float, cell: float, nx: int, ny: int,
+) -> None:  # fmt: skip
+    """``n`` sub-steps from position ``start`` of the noise block for each robot of ``robots``
+    (its wheel factors loaded in ``wheel``), in place."""
+    radius = BODY_RADIUS_MM
+    k = MM_PER_PULSE
+    inv_b = 1.0 / WHEEL_BASE_MM
+    n_seg = len(ax)
+    near = np.empty(n_seg, dtype=np.int64)
+    for i in robots:
+        sl = drive[i, 0]
+        sr = drive[i, 1]
+        if sl == 0.0 and sr == 0.0:
+            continue
+        x = xs[i]
+        y = ys[i]
+        th = ths[i]
+        # Broad phase: only walls the body could reach in this chunk need the sweep.  The
+        # largest translation of the centre in a sub-step is half the wheels' summed travel,
+        # with each wheel's noise factor within 1 +- (clip - 1).
+        spread = (_WHEEL_CLIP - 1.0) * (abs(sl) + abs(sr)) if noise else 0.0
+        vmax = 0.5 * MM_PER_PULSE * (abs(sl + sr) + spread)
+        reach = radius + vmax * n + 1e-6
+        ci = min(max(int((x - gx0) / cell), 0), nx - 1)
+        cj = min(max(int((y - gy0) / cell), 0), ny - 1)
+        m = 0
+        margin = 0.0
+        if not clear[ci * ny + cj] > reach:
+            nearest = np.inf
+            for s in range(n_seg):
+                px = x - ax[s]
+                py = y - ay[s]
+                t = min(max((px * dx[s] + py * dy[s]) / len2[s], 0.0), 1.0)
+                ex = px - t * dx[s]
+                ey = py - t * dy[s]
+                d = math.sqrt(ex * ex + ey * ey)
+                if d < reach:
+                    near[m] = s
+                    m += 1
+                    if d < nearest:
+                        nearest = d
+            if m:
+                margin = nearest - radius
+        travelled = 0.0
+        cl = counter[i, 0]
+        cr = counter[i, 1]
+        blocked = blocked_out[i]
+        for j in range(n):
+            if noise:
+                fl = wheel[i, start + j, 0]
+                fr = wheel[i, start + j, 1]
+            else:
+                fl = fr = 1.0
+            pl = sl * fl
+            pr = sr * fr
+            cl += pl
+            cr += pr
+            ds = 0.5 * k * (pl + pr)
+            dth = k * (pr - pl) * inv_b
+            if ds != 0.0:
+                half = 0.5 * dth
+                chord = ds * (math.sin(half) / half if half != 0.0 else 1.0)
+                mx = chord * math.cos(th + half)
+                my = chord * math.sin(th + half)
+                step_len = abs(chord)
+                travelled += step_len
+                if m and travelled >= margin:
+                    t = _sweep(x, y, mx, my, near, m, ax, ay, ux, uy, length)
+                    if t < 1.0:
+                        # Stop just short of contact (1e-6 mm) so the next sweep starts clear.
+                        back = 1e-6 / step_len
+                        t = max(0.0, t - back)
+                        blocked = True
+                        x += t * mx
+                        y += t * my
+                    else:
+                        blocked = False
+                        x += mx
+                        y += my
+                else:
+                    blocked = False
+                    x += mx
+                    y += my
+            th += dth
+        # Keep theta bounded without changing the pose.
+        if th > math.pi or th < -math.pi:
+            th = math.atan2(math.sin(th), math.cos(th))
+        xs[i] = x
+        ys[i] = y
+        ths[i] = th
+        counter[i, 0] = cl
+        counter[i, 1] = cr
+        blocked_out[i] = blocked
+
+
+@numba.njit(cache=True)
+def _interp(v: float, xp: np.ndarray, fp: np.ndarray, right: float) -> float:
+    """``np.interp`` of one value (numpy's formula: a slope times the offset from the left
+    knot, plus the left value; exact at the knots)."""
+    last = len(xp) - 1
+    if v > xp[last]:
+        return right
+    if v < xp[0]:
+        return fp[0]
+    if v == xp[last]:
+        return fp[last]
+    j = 0
+    while xp[j + 1] <= v:
+        j += 1
+    if v == xp[j]:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    return slope * (v - xp[j]) + fp[j]
+
+
+@numba.njit(cache=True)
+def _model_one(
+    x: float, y: float, th: float, gx0: float, gy0: float, cell_mm: float, nx: int, ny: int,
+    pax: np.ndarray, pay: np.ndarray, pex: np.ndarray, pey: np.ndarray, prefl: np.ndarray,
+    poccl: np.ndarray, pheight: np.ndarray, pn: np.ndarray, lamp_x: float, lamp_y: float,
+    intensity: float, line_base: float, line_rise: float, out: np.ndarray,
+) -> None:  # fmt: skip
+    """The noise-free readings at one pose into ``out`` (16: proximity, then light).
+
+    The 24 IR rays and the 8 sensor-to-lamp rays, each cast against the walls the pose's
+    arena cell lists (a ray o + t d meets the wall a + u e where t = cross(a - o, e) /
+    cross(d, e) and u = cross(a - o, d) / cross(d, e))."""
+    c = math.cos(th)
+    s = math.sin(th)
+    ci = min(max(int((x - gx0) / cell_mm), 0), nx - 1)
+    cj = min(max(int((y - gy0) / cell_mm), 0), ny - 1)
+    cell = ci * ny + cj
+    m = pn[cell]
+    for sensor in range(8):
+        value_sum = 0.0
+        for ray in range(3):
+            r = sensor * 3 + ray
+            ox = x + (c * _SA_X[r] - s * _SA_Y[r])
+            oy = y + (c * _SA_Y[r] + s * _SA_X[r])
+            ddx = c * _R_X[r] - s * _R_Y[r]
+            ddy = c * _R_Y[r] + s * _R_X[r]
+            best = np.inf
+            refl = 1.0
+            for w in range(m):
+                ex = pex[cell, w]
+                ey = pey[cell, w]
+                den = ddx * ey - ddy * ex
+                if den == 0.0:
+                    continue  # parallel
+                inv = 1.0 / den
+                qx = pax[cell, w] - ox
+                qy = pay[cell, w] - oy
+                t = (qx * ey - qy * ex) * inv
+                u = (qx * ddy - qy * ddx) * inv
+                if t > 1e-9 and 0.0 <= u <= 1.0 and t < best:
+                    best = t
+                    refl = prefl[cell, w]
+            value_sum += _interp(best, _IR_D, _IR_V, 0.0) * refl * _RAY_WEIGHTS[ray]
+        out[sensor] = value_sum
+        r = _N_IR_RAYS + sensor
+        ox = x + (c * _SA_X[r] - s * _SA_Y[r])
+        oy = y + (c * _SA_Y[r] + s * _SA_X[r])
+        tlx = lamp_x - ox
+        tly = lamp_y - oy
+        dist = math.sqrt(tlx * tlx + tly * tly)
+        # cos of the angle off the sensor's axis; never above 1, so only the floor.
+        hx = c * _H_X[sensor] - s * _H_Y[sensor]
+        hy = c * _H_Y[sensor] + s * _H_X[sensor]
+        gain = max((tlx * hx + tly * hy) / (dist + 1e-9), 0.0)
+        for w in range(m):
+            if not poccl[cell, w]:
+                continue
+            ex = pex[cell, w]
+            ey = pey[cell, w]
+            den = tlx * ey - tly * ex
+            if den == 0.0:
+                continue
+            inv = 1.0 / den
+            qx = pax[cell, w] - ox
+            qy = pay[cell, w] - oy
+            t = (qx * ey - qy * ex) * inv
+            u = (qx * tly - qy * tlx) * inv
+            # a wall shadows only where it is taller than the sensor-to-lamp line
+            if (t > 1e-9 and 0.0 <= u <= 1.0 and t < 1.0 - 1e-9
+                    and pheight[cell, w] > line_base + line_rise * t):
+                gain = 0.0
+                break
+        drop = (DARK_LEVEL - _interp(dist, _LT_D, _LT_V, _LT_V[-1])) * intensity
+        out[8 + sensor] = max(DARK_LEVEL - drop * gain, LIGHT_FLOOR)
+
+
+@numba.njit(cache=True)
+def _sample_kernel(
+    robots: np.ndarray, index: int, noise: bool, xs: np.ndarray, ys: np.ndarray,
+    ths: np.ndarray, sensor_z: np.ndarray, sample_index: np.ndarray, sample: np.ndarray,
+    gx0: float, gy0: float, cell_mm: float, nx: int, ny: int, pax: np.ndarray,
+    pay: np.ndarray, pex: np.ndarray, pey: np.ndarray, prefl: np.ndarray, poccl: np.ndarray,
+    pheight: np.ndarray, pn: np.ndarray, lamp_x: float, lamp_y: float, intensity: float,
+    line_base: float, line_rise: float,
+) -> None:  # fmt: skip
+    """The readings of refresh period ``index`` for the ``robots`` whose cached sample is of
+    another period: the model, the noise (sd ``a + b * value``), rounded and clipped."""
+    values = np.empty(16)
+    row = index % NOISE_BLOCK
+    for i in robots:
+        if sample_index[i] == index:
+            continue
+        _model_one(xs[i], ys[i], ths[i], gx0, gy0, cell_mm, nx, ny, pax, pay, pex, pey,
+                   prefl, poccl, pheight, pn, lamp_x, lamp_y, intensity, line_base,
+                   line_rise, values)  # fmt: skip
+        for k in range(16):
+            v = values[k]
+            if noise:
+                v = v + (_NOISE_A[k] + _NOISE_B[k] * v) * sensor_z[i, row, k]
+            sample[i, k] = int(min(max(np.rint(v), 0.0), _READING_MAX[k]))
+        sample_index[i] = index
