@@ -89,6 +89,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-plots", action="store_true", help="skip the PNG plots (default: draw them)"
     )
     parser.add_argument(
+        "--engine",
+        choices=("batched", "serve"),
+        default="batched",
+        help="batched: the runs in lockstep on the simulator engine, a batch a core; serve: "
+        "each run through the bytes, the codec and the client of `serve --fast` (the "
+        "reference; the same results, about 10x slower) (default: %(default)s)",
+    )
+    parser.add_argument(
         "--quiet",
         action="store_true",
         help="no progress output (default: on stderr a progress bar a method with its elapsed "
@@ -251,6 +259,7 @@ def _run_and_report(
             label=label,
             done=done,
             on_result=lambda i, r: store.save(specs[i], r),
+            engine=args.engine,
         )
         seconds = store.seconds_before + time.perf_counter() - t0
         report(results, seconds, len(done))

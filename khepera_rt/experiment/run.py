@@ -239,8 +239,14 @@ def run_all(
     label: str = "",
     done: Mapping[int, RunResult] | None = None,
     on_result: Callable[[int, RunResult], None] | None = None,
+    engine: str = "serve",
 ) -> list[RunResult]:
     """Run every spec over ``jobs`` processes (1: in this process), in a stable order.
+
+    ``engine``: ``"serve"`` runs each run through ``build_fast_loop`` (the reference);
+    ``"batched"`` runs them in lockstep batches on the simulator engine
+    (:mod:`khepera_rt.experiment.batched`, the same results), each batch a process; runs the
+    batched path does not support go through the reference path.
 
     ``done`` holds results already at hand (by position in ``specs``: a resume), which are not
     run again; ``on_result(i, result)`` is called in this process as each run finishes (the
@@ -273,9 +279,14 @@ def run_all(
     # never more workers than runs: a fork pool starts all of its workers at once
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo)))
     try:
-        if jobs == 1:
+        if engine == "batched":
+            from khepera_rt.experiment.batched import plan_batches, run_batches
+
+            batches, todo = plan_batches(specs, todo, jobs)
+            run_batches(specs, batches, jobs, finish)
+        if todo and jobs == 1:
             _run_here(specs, todo, finish)
-        else:
+        elif todo:
             _run_pool(specs, todo, jobs, finish)
     finally:
         if bar:

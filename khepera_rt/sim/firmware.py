@@ -164,6 +164,13 @@ class FaultPlan:
         return ", ".join(parts) or "none"
 
 
+def start_stream(seed: int) -> np.random.Generator:
+    """The seeded stream the episode resets draw their start poses from (``@RESET``)."""
+    return np.random.Generator(
+        np.random.PCG64(np.random.SeedSequence(int(seed), spawn_key=(_STREAM_START,)))
+    )
+
+
 def _rng_state(rng: np.random.Generator) -> dict[str, Any]:
     state = rng.bit_generator.state
     return {"state": dict(state["state"]), "has_uint32": state["has_uint32"],
@@ -205,9 +212,7 @@ class SimulatedFirmware:
         self.codec = protocol.RobotCodec(sim_extensions=True)
         self._parsed: dict[bytes, list[protocol.RobotEvent]] = {}
         self._line_clean = True
-        self._start_rng = np.random.Generator(
-            np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(_STREAM_START,)))
-        )
+        self._start_rng = start_stream(seed)
         self._fault_rng = np.random.Generator(
             np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(_STREAM_FAULTS,)))
         )
