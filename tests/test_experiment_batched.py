@@ -33,7 +33,7 @@ def test_a_batch_equals_the_reference_run_for_run(seed: int) -> None:
     batched = run_batch(specs)
     assert [_fields(r) for r in batched] == [_fields(run_one(s)) for s in specs]
     # the comparison covered rewards and trajectories, not only empty counters
-    assert any(r.obstacle_penalties for r in batched) and any(r.turn_penalties for r in batched)
+    assert any(r.obstacle_penalties for r in batched) and any(r.collisions for r in batched)
     assert all(r.trajectory for r in batched)
 
 
