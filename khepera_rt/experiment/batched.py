@@ -50,7 +50,7 @@ from khepera_rt.experiment.run import RunResult, RunSpec, RunStopped
 from khepera_rt.learn.batched import BatchedAgents
 from khepera_rt.runtime import seeds
 from khepera_rt.sim.arena import load_arena
-from khepera_rt.sim.engine import SUBSTEP_S, Engine
+from khepera_rt.sim.engine import SUBSTEP_S, Engine, warm_up
 from khepera_rt.sim.firmware import start_stream
 from khepera_rt.task import RewardDetector
 
@@ -107,6 +107,9 @@ def run_batches(
                 finish(i, result)
         return
     ctx = multiprocessing.get_context()
+    if ctx.get_start_method() == "fork":
+        # forked workers inherit the compiled kernels (loading them costs each ~0.2 s)
+        warm_up()
     stop = ctx.Event()
     pool = ProcessPoolExecutor(
         max_workers=min(jobs, len(batches)), mp_context=ctx,
@@ -211,8 +214,6 @@ def run_batch(specs: Sequence[RunSpec], stop: Any = None) -> list[RunResult]:
     at: list[list[dict[str, float]]] = [[] for _ in range(n)]
     curve: list[list[float]] = [[] for _ in range(n)]
     deadline = 0.0
-    rewards = np.zeros(n)
-    acting = np.zeros(n, dtype=bool)
     for k in range(steps):
         if stop is not None and k % STOP_CHECK_EVERY == 0 and stop.is_set():
             raise RunStopped(f"batch of {n} runs: stopped at step {k}")
@@ -231,15 +232,17 @@ def run_batch(specs: Sequence[RunSpec], stop: Any = None) -> list[RunResult]:
             last_good = np.where(lost[:, None], last_good, sample)
             has_last = ~lost
         rows = sample.tolist()
-        acting[:] = False
-        for i, run in enumerate(runs):
-            if lost[i]:
+        agents.encode(sample)
+        movers: list[int] = []
+        left: list[int] = []
+        right: list[int] = []
+        for i, (run, row, gone) in enumerate(zip(runs, rows, lost.tolist(), strict=True)):
+            if gone:
                 # the tick is lost to the learner; the wheels keep the last speeds
                 run.link_faults += 1
                 agents.interrupt(i)
                 run.last_action = None
                 continue
-            row = rows[i]
             # the detector only indexes the readings: lists, without Readings' validation
             # (the engine's readings are in range by construction)
             readings = cast(Readings, _Readings(row[:8], row[8:]))
@@ -263,17 +266,14 @@ def run_batch(specs: Sequence[RunSpec], stop: Any = None) -> list[RunResult]:
                 has_last[i] = False
                 episode_starts[i].append(k)
             else:
-                rewards[i] = reward
-                acting[i] = True
-        if acting.any():
-            who = np.flatnonzero(acting)
-            actions = agents.step(who, sample[who], rewards[who])
-            left = np.empty(len(who), dtype=np.int64)
-            right = np.empty(len(who), dtype=np.int64)
-            for j, (i, a) in enumerate(zip(who.tolist(), actions.tolist(), strict=True)):
-                runs[i].last_action = a
-                left[j], right[j] = runs[i].speeds[a]
-            engine.set_speeds(left, right, who)
+                action = agents.step(i, reward)
+                run.last_action = action
+                movers.append(i)
+                speed_l, speed_r = run.speeds[action]
+                left.append(speed_l)
+                right.append(speed_r)
+        if movers:
+            engine.set_speeds(left, right, np.array(movers))
         if xs is not None and ys is not None:
             xs[k] = engine.x
             ys[k] = engine.y

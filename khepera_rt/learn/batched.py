@@ -81,21 +81,20 @@ class BatchedAgents:
             for c, r, e in zip(configs, rngs, self._staged, strict=True)
         ]
         self.encoder = BatchEncoder(encoding)
+        self._rows: list[tuple[int, tuple[int, ...], tuple[float, ...]]] = []
 
-    def step(self, robots: np.ndarray, samples: np.ndarray, rewards: np.ndarray) -> np.ndarray:
-        """One tick of the ``robots``' learners: ``samples`` (k, 16) their readings (8
-        proximity then 8 light), ``rewards`` (k,) the rewards of their previous actions;
-        returns their next actions (k,)."""
-        out = np.empty(len(robots), dtype=np.int64)
+    def encode(self, samples: np.ndarray) -> None:
+        """Encode every robot's readings of this tick at once (``samples`` (R, 16): 8
+        proximity then 8 light), for the :meth:`step` calls that follow."""
         base, y, means = self.encoder.encode(samples)
-        agents, staged = self.agents, self._staged
-        for j, (i, reward, b, yy, mm) in enumerate(
-            zip(robots.tolist(), rewards.tolist(), base.tolist(), y.tolist(), means.tolist(),
-                strict=True)
-        ):  # fmt: skip
-            staged[i].staged = (b, tuple(yy), tuple(mm))
-            out[j] = agents[i].step((), (), reward).action
-        return out
+        self._rows = list(zip(base.tolist(), map(tuple, y.tolist()),
+                              map(tuple, means.tolist()), strict=True))  # fmt: skip
+
+    def step(self, i: int, reward: float) -> int:
+        """One tick of robot ``i``'s learner on its readings of the last :meth:`encode`;
+        ``reward`` is the reward of its previous action.  Returns its next action."""
+        self._staged[i].staged = self._rows[i]
+        return self.agents[i].step((), (), reward).action
 
     def end_episode(self, i: int, reward: float) -> None:
         self.agents[i].end_episode(reward)

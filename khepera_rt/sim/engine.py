@@ -181,8 +181,19 @@ def _segments_intersect(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarr
     return (d1 * d2 <= 0) & (d3 * d4 <= 0)
 
 
-_CellWalls = tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None]
-"""Per cell: wall starts, wall vectors (complex), reflectances, shadow mask, heights."""
+def _padded(
+    lists: list[np.ndarray], columns: tuple[np.ndarray, ...]
+) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Per-cell index lists as (counts, one (cells, longest) array per column)."""
+    width = max(max((len(i) for i in lists), default=0), 1)
+    counts = np.array([len(i) for i in lists], dtype=np.int64)
+    out = []
+    for col in columns:
+        arr = np.zeros((len(lists), width))
+        for c, idx in enumerate(lists):
+            arr[c, : len(idx)] = col[idx]
+        out.append(arr)
+    return counts, out
 
 
 class _ArenaGrid:
@@ -190,7 +201,7 @@ class _ArenaGrid:
 
     For each 20 mm cell: a lower bound of the distance to any wall (the motion's broad
     phase), the segments an IR ray from a body in the cell can reach, and the segments that
-    can stand between a sensor there and the lamp.  ``None`` where there are none.
+    can stand between a sensor there and the lamp.
     """
 
     CELL = 20.0
@@ -207,8 +218,6 @@ class _ArenaGrid:
         a, b = arena.seg_a, arena.seg_b
         dist = _point_segment_distance(cx, cy, a, b)
         self.clear: list[float] = (dist.min(axis=1) - half).tolist()
-        ca = a[:, 0] + 1j * a[:, 1]
-        ce = (b - a)[:, 0] + 1j * (b - a)[:, 1]
         refl = arena.seg_reflectance
         ir_reach = BODY_RADIUS_MM + IR_TABLE_MM[-1] + half
         # A segment can shadow a sensor in the cell only if it comes within (half cell +
@@ -225,55 +234,31 @@ class _ArenaGrid:
         near[_segments_intersect(centres, lamps, a, b)] = 0.0
         occl = arena.seg_occludes_light
         shadowing = (near < half + _SENSOR_REACH + 1.0) & occl
-        # Per cell: the walls the IR rays can reach and those that can shadow the lamp,
-        # cast together; ``occludes`` masks the lamp stand off the light rays.
+        # Per cell, padded to the longest list (``*_n`` counts the walls of each cell): the
+        # walls an IR ray can reach (any wall farther gives a reading of 0 anyway) and those
+        # that can shadow the lamp (no other can cross a sensor-to-lamp line from the cell).
         heights = arena.seg_height
-        self.walls: list[_CellWalls | None] = []
-        for in_reach, shades in zip(dist < ir_reach, shadowing, strict=True):
-            idx = np.flatnonzero(in_reach | shades)
-            if idx.size == 0:
-                self.walls.append(None)
-                continue
-            r = None if np.all(refl[idx] == 1.0) else refl[idx]
-            o = None if np.all(occl[idx]) else occl[idx]
-            # heights matter only for the walls that can shadow and are not infinitely tall
-            h = heights[idx]
-            hs = None if np.all(np.isinf(h[occl[idx]])) else h
-            self.walls.append((ca[idx], ce[idx], r, o, hs))
-        # The same lists padded to the longest, for the batched sensor model: padding is
-        # masked (``pad_valid``) and neutral (reflectance 1, occluding, infinitely tall).
-        width = max((len(w[0]) for w in self.walls if w is not None), default=1)
-        n_cells = len(self.walls)
-        self.pad_a = np.zeros((n_cells, width), dtype=complex)
-        self.pad_e = np.zeros((n_cells, width), dtype=complex)
-        self.pad_refl = np.ones((n_cells, width))
-        self.pad_occl = np.ones((n_cells, width), dtype=bool)
-        self.pad_height = np.full((n_cells, width), np.inf)
-        self.pad_valid = np.zeros((n_cells, width), dtype=bool)
-        for c, w in enumerate(self.walls):
-            if w is None:
-                continue
-            m = len(w[0])
-            self.pad_a[c, :m], self.pad_e[c, :m] = w[0], w[1]
-            if w[2] is not None:
-                self.pad_refl[c, :m] = w[2]
-            if w[3] is not None:
-                self.pad_occl[c, :m] = w[3]
-            if w[4] is not None:
-                self.pad_height[c, :m] = w[4]
-            self.pad_valid[c, :m] = True
-        self.has_walls = self.pad_valid.any(axis=1)
-        self.pad_n = self.pad_valid.sum(axis=1).astype(np.int64)
-        self.pad_ax = np.ascontiguousarray(self.pad_a.real)
-        self.pad_ay = np.ascontiguousarray(self.pad_a.imag)
-        self.pad_ex = np.ascontiguousarray(self.pad_e.real)
-        self.pad_ey = np.ascontiguousarray(self.pad_e.imag)
+        ir = [np.flatnonzero(row) for row in dist < ir_reach]
+        sh = [np.flatnonzero(row) for row in shadowing]
+        self.ir_n, (self.ir_ax, self.ir_ay, self.ir_ex, self.ir_ey, self.ir_refl) = _padded(
+            ir, (a[:, 0], a[:, 1], b[:, 0] - a[:, 0], b[:, 1] - a[:, 1], refl)
+        )
+        self.sh_n, (self.sh_ax, self.sh_ay, self.sh_ex, self.sh_ey, self.sh_height) = _padded(
+            sh, (a[:, 0], a[:, 1], b[:, 0] - a[:, 0], b[:, 1] - a[:, 1], heights)
+        )
         self.clear_arr = np.asarray(self.clear)
         lamp_h = SENSOR_HEIGHT_MM if arena.lamp_height is None else arena.lamp_height
         self.line_base = SENSOR_HEIGHT_MM
         self.line_rise = lamp_h - SENSOR_HEIGHT_MM
         self.lamp = complex(*arena.lamp)
         self.intensity = arena.lamp_intensity
+        self.kernel_args = (
+            self.x0, self.y0, self.CELL, self.nx, self.ny, self.ir_n, self.ir_ax, self.ir_ay,
+            self.ir_ex, self.ir_ey, self.ir_refl, self.sh_n, self.sh_ax, self.sh_ay,
+            self.sh_ex, self.sh_ey, self.sh_height, self.lamp.real, self.lamp.imag,
+            self.intensity, self.line_base, self.line_rise,
+        )
+        """The grid as the sensor kernels take it (after the pose)."""
 
     def cells_of(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """:meth:`cell_of` of arrays of points (truncation toward zero, as ``int()``)."""
@@ -496,9 +481,7 @@ class Engine:
         g = self.grid
         _sample_kernel(
             idx, index, self.noise, self.x, self.y, self.theta, self._sensor_z,
-            self.sample_index, self.sample, g.x0, g.y0, g.CELL, g.nx, g.ny, g.pad_ax,
-            g.pad_ay, g.pad_ex, g.pad_ey, g.pad_refl, g.pad_occl, g.pad_height, g.pad_n,
-            g.lamp.real, g.lamp.imag, g.intensity, g.line_base, g.line_rise,
+            self.sample_index, self.sample, *g.kernel_args,
         )  # fmt: skip
         return self.sample[idx]
 
@@ -511,13 +494,28 @@ class Engine:
         k = len(x)
         out = np.empty((k, 16))
         for i in range(k):
-            _model_one(
-                float(x[i]), float(y[i]), float(th[i]), g.x0, g.y0, g.CELL, g.nx, g.ny,
-                g.pad_ax, g.pad_ay, g.pad_ex, g.pad_ey, g.pad_refl, g.pad_occl, g.pad_height,
-                g.pad_n, g.lamp.real, g.lamp.imag, g.intensity, g.line_base, g.line_rise,
-                out[i],
-            )  # fmt: skip
+            _model_one(float(x[i]), float(y[i]), float(th[i]), *g.kernel_args, out[i])
         return out[:, :8], out[:, 8:]
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every kernel now: a process that forks workers
+    calls it first, so that they inherit the compiled code."""
+    engine = Engine(_WARM_UP_ARENA(), [0])
+    engine.place(0, 60.0, 60.0, 0.0)
+    engine.set_speeds(8, 8)
+    engine.advance_to_step(3)
+    engine.read_sensors()
+    engine.model(engine.x, engine.y, engine.theta)
+
+
+def _WARM_UP_ARENA() -> Arena:  # noqa: N802
+    from khepera_rt.sim.arena import parse_arena
+
+    square = [[0, 0], [200, 0], [200, 200], [0, 200], [0, 0]]
+    return parse_arena({"boundary": {"points": square}, "lamp": {"position": [150, 150]},
+                        "start": {"pose": [60, 60, 0]},
+                        "goal": {"center": [150, 150], "radius": 20}}, "warm-up")  # fmt: skip
+
 
 # --- the compiled kernels ---------------------------------------------------------------------
 #
@@ -719,9 +717,11 @@ def _interp(v: float, xp: np.ndarray, fp: np.ndarray, right: float) -> float:
 @numba.njit(cache=True)
 def _model_one(
     x: float, y: float, th: float, gx0: float, gy0: float, cell_mm: float, nx: int, ny: int,
-    pax: np.ndarray, pay: np.ndarray, pex: np.ndarray, pey: np.ndarray, prefl: np.ndarray,
-    poccl: np.ndarray, pheight: np.ndarray, pn: np.ndarray, lamp_x: float, lamp_y: float,
-    intensity: float, line_base: float, line_rise: float, out: np.ndarray,
+    ir_n: np.ndarray, ir_ax: np.ndarray, ir_ay: np.ndarray, ir_ex: np.ndarray,
+    ir_ey: np.ndarray, ir_refl: np.ndarray, sh_n: np.ndarray, sh_ax: np.ndarray,
+    sh_ay: np.ndarray, sh_ex: np.ndarray, sh_ey: np.ndarray, sh_height: np.ndarray,
+    lamp_x: float, lamp_y: float, intensity: float, line_base: float, line_rise: float,
+    out: np.ndarray,
 ) -> None:  # fmt: skip
     """The noise-free readings at one pose into ``out`` (16: proximity, then light).
 
@@ -733,7 +733,8 @@ def _model_one(
     ci = min(max(int((x - gx0) / cell_mm), 0), nx - 1)
     cj = min(max(int((y - gy0) / cell_mm), 0), ny - 1)
     cell = ci * ny + cj
-    m = pn[cell]
+    m = ir_n[cell]
+    m_sh = sh_n[cell]
     for sensor in range(8):
         value_sum = 0.0
         for ray in range(3):
@@ -745,19 +746,19 @@ def _model_one(
             best = np.inf
             refl = 1.0
             for w in range(m):
-                ex = pex[cell, w]
-                ey = pey[cell, w]
+                ex = ir_ex[cell, w]
+                ey = ir_ey[cell, w]
                 den = ddx * ey - ddy * ex
                 if den == 0.0:
                     continue  # parallel
                 inv = 1.0 / den
-                qx = pax[cell, w] - ox
-                qy = pay[cell, w] - oy
+                qx = ir_ax[cell, w] - ox
+                qy = ir_ay[cell, w] - oy
                 t = (qx * ey - qy * ex) * inv
                 u = (qx * ddy - qy * ddx) * inv
                 if t > 1e-9 and 0.0 <= u <= 1.0 and t < best:
                     best = t
-                    refl = prefl[cell, w]
+                    refl = ir_refl[cell, w]
             value_sum += _interp(best, _IR_D, _IR_V, 0.0) * refl * _RAY_WEIGHTS[ray]
         out[sensor] = value_sum
         r = _N_IR_RAYS + sensor
@@ -770,22 +771,20 @@ def _model_one(
         hx = c * _H_X[sensor] - s * _H_Y[sensor]
         hy = c * _H_Y[sensor] + s * _H_X[sensor]
         gain = max((tlx * hx + tly * hy) / (dist + 1e-9), 0.0)
-        for w in range(m):
-            if not poccl[cell, w]:
-                continue
-            ex = pex[cell, w]
-            ey = pey[cell, w]
+        for w in range(m_sh):
+            ex = sh_ex[cell, w]
+            ey = sh_ey[cell, w]
             den = tlx * ey - tly * ex
             if den == 0.0:
                 continue
             inv = 1.0 / den
-            qx = pax[cell, w] - ox
-            qy = pay[cell, w] - oy
+            qx = sh_ax[cell, w] - ox
+            qy = sh_ay[cell, w] - oy
             t = (qx * ey - qy * ex) * inv
             u = (qx * tly - qy * tlx) * inv
             # a wall shadows only where it is taller than the sensor-to-lamp line
             if (t > 1e-9 and 0.0 <= u <= 1.0 and t < 1.0 - 1e-9
-                    and pheight[cell, w] > line_base + line_rise * t):
+                    and sh_height[cell, w] > line_base + line_rise * t):
                 gain = 0.0
                 break
         drop = (DARK_LEVEL - _interp(dist, _LT_D, _LT_V, _LT_V[-1])) * intensity
@@ -796,10 +795,11 @@ def _model_one(
 def _sample_kernel(
     robots: np.ndarray, index: int, noise: bool, xs: np.ndarray, ys: np.ndarray,
     ths: np.ndarray, sensor_z: np.ndarray, sample_index: np.ndarray, sample: np.ndarray,
-    gx0: float, gy0: float, cell_mm: float, nx: int, ny: int, pax: np.ndarray,
-    pay: np.ndarray, pex: np.ndarray, pey: np.ndarray, prefl: np.ndarray, poccl: np.ndarray,
-    pheight: np.ndarray, pn: np.ndarray, lamp_x: float, lamp_y: float, intensity: float,
-    line_base: float, line_rise: float,
+    gx0: float, gy0: float, cell_mm: float, nx: int, ny: int, ir_n: np.ndarray,
+    ir_ax: np.ndarray, ir_ay: np.ndarray, ir_ex: np.ndarray, ir_ey: np.ndarray,
+    ir_refl: np.ndarray, sh_n: np.ndarray, sh_ax: np.ndarray, sh_ay: np.ndarray,
+    sh_ex: np.ndarray, sh_ey: np.ndarray, sh_height: np.ndarray, lamp_x: float,
+    lamp_y: float, intensity: float, line_base: float, line_rise: float,
 ) -> None:  # fmt: skip
     """The readings of refresh period ``index`` for the ``robots`` whose cached sample is of
     another period: the model, the noise (sd ``a + b * value``), rounded and clipped."""
@@ -808,9 +808,9 @@ def _sample_kernel(
     for i in robots:
         if sample_index[i] == index:
             continue
-        _model_one(xs[i], ys[i], ths[i], gx0, gy0, cell_mm, nx, ny, pax, pay, pex, pey,
-                   prefl, poccl, pheight, pn, lamp_x, lamp_y, intensity, line_base,
-                   line_rise, values)  # fmt: skip
+        _model_one(xs[i], ys[i], ths[i], gx0, gy0, cell_mm, nx, ny, ir_n, ir_ax, ir_ay,
+                   ir_ex, ir_ey, ir_refl, sh_n, sh_ax, sh_ay, sh_ex, sh_ey, sh_height,
+                   lamp_x, lamp_y, intensity, line_base, line_rise, values)  # fmt: skip
         for k in range(16):
             v = values[k]
             if noise:
