@@ -500,7 +500,7 @@ class Engine:
 def warm_up() -> None:
     """Compile (or load from numba's cache) every kernel now: a process that forks workers
     calls it first, so that they inherit the compiled code."""
-    engine = Engine(_WARM_UP_ARENA(), [0])
+    engine = Engine(_warm_up_arena(), [0])
     engine.place(0, 60.0, 60.0, 0.0)
     engine.set_speeds(8, 8)
     engine.advance_to_step(3)
@@ -508,7 +508,7 @@ def warm_up() -> None:
     engine.model(engine.x, engine.y, engine.theta)
 
 
-def _WARM_UP_ARENA() -> Arena:  # noqa: N802
+def _warm_up_arena() -> Arena:
     from khepera_rt.sim.arena import parse_arena
 
     square = [[0, 0], [200, 0], [200, 200], [0, 200], [0, 0]]
