@@ -4,12 +4,23 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import re
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 
 from khepera_rt.config import Config
 from khepera_rt.experiment.batched import plan_batches, run_batch, unsupported
 from khepera_rt.experiment.run import ExperimentSpec, RunResult, make_specs, run_all, run_one
+from khepera_rt.experiment.store import MANIFEST
+
+KHEPERA_RT = [sys.executable, "-m", "khepera_rt.cli"]
 
 
 def _fields(result: RunResult) -> dict:
@@ -64,3 +75,39 @@ def test_batches_are_balanced_and_keep_every_run() -> None:
     assert all({specs[i].method for i in b} == {"random", "profit_sharing", "partition"}
                for b in batches)  # fmt: skip
     json.dumps([specs[i].config for i in batches[0]])  # a batch travels to a worker as builtins
+
+
+def test_ctrl_c_stops_a_batched_experiment_and_resume_finishes_it(tmp_path: Path) -> None:
+    # 120,000 steps in 2 batches: about a second each, so the interrupt, sent as soon as the
+    # run folder exists, lands while they run; what finished is kept, the rest resumes
+    flags = ["--runs", "10", "--steps", "4000", "--no-plots", "--quiet", "--jobs", "2"]
+    out = tmp_path / "exp"
+    proc = subprocess.Popen(
+        [*KHEPERA_RT, "experiment", *flags, "--out", str(out)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "runs" / MANIFEST).exists():
+            assert proc.poll() is None, proc.communicate()[1]
+            assert time.monotonic() < deadline
+            time.sleep(0.005)
+        os.killpg(proc.pid, signal.SIGINT)  # a terminal's Ctrl-C: parent and workers
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err, err
+    m = re.search(r"finish the experiment with:\n  (khepera-rt experiment .*)\n", err)
+    assert m, err
+    command = [*KHEPERA_RT, *shlex.split(m.group(1))[1:]]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    whole = tmp_path / "whole"
+    again = subprocess.run([*KHEPERA_RT, "experiment", *flags, "--out", str(whole)],
+                           capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert again.returncode == 0, again.stderr
+    results = json.loads((out / "results.json").read_text())["results"]
+    assert results == json.loads((whole / "results.json").read_text())["results"]

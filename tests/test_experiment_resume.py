@@ -31,8 +31,10 @@ from khepera_rt.experiment.store import MANIFEST, RunStore, describe
 
 KHEPERA_RT = [sys.executable, "-m", "khepera_rt.cli"]
 # 18 runs of 800 steps: a run takes a fraction of a second, all of them a few seconds, so the
-# interrupt (sent a few ms after the first run file appears) always finds runs still to do
-FLAGS = ["--runs", "6", "--steps", "800", "--no-plots"]
+# interrupt (sent a few ms after the first run file appears) always finds runs still to do.
+# The reference path finishes its runs one by one; the batched path finishes a batch's runs
+# together (its Ctrl-C: tests/test_experiment_batched.py)
+FLAGS = ["--runs", "6", "--steps", "800", "--no-plots", "--engine", "serve"]
 TOTAL = 18
 DEADLINE = 120.0
 
@@ -140,7 +142,7 @@ def test_ctrl_c_keeps_finished_runs_and_resume_gives_the_same_results(
 
 
 def test_a_sweep_runs_a_shared_run_once_and_resumes(tmp_path: Path) -> None:
-    flags = ["--runs", "3", "--steps", "600", "--no-plots", "--sweep", "p=1,5"]
+    flags = ["--runs", "3", "--steps", "600", "--no-plots", "--sweep", "p=1,5", "--engine", "serve"]
     whole = tmp_path / "whole"
     done = subprocess.run(
         [*KHEPERA_RT, "experiment", *flags, "--out", str(whole)],

@@ -1,10 +1,13 @@
 """The paper's experiment (Section V, Tables 3 and 4) as one command: ``khepera-rt experiment``.
 
-Each run is exactly what ``khepera-rt serve --fast`` runs - the same agent, reward detector,
-robot client, codec and in-process simulated robot on a virtual clock
-(:func:`khepera_rt.runtime.build_fast_loop`) - so the experiment measures the product, not a
-second implementation of it.  Runs are spread over processes; each run's seed is derived from
-``--seed`` and the run's index alone, so the results do not depend on ``--jobs``.
+Two paths give the same results run for run.  ``--engine batched`` (the default,
+:mod:`~khepera_rt.experiment.batched`) steps the runs of a batch in lockstep on one simulator
+engine, each run with its own agent and reward detector, a batch a process.  ``--engine
+serve`` runs each run exactly as ``khepera-rt serve --fast`` does - the same agent and reward
+detector behind the robot client, the codec and the in-process simulated robot on a virtual
+clock (:func:`khepera_rt.runtime.build_fast_loop`) - the reference, about 10 times slower.
+Each run's seed is derived from ``--seed`` and the run's index alone, so the results do not
+depend on ``--jobs`` or the path.
 
 Seeds: run *r* of every method uses the same run seed ``SeedSequence([seed, r])``, so the
 three methods of run *r* meet the same start poses and sensor noise stream (common random
@@ -26,6 +29,7 @@ prints the command that finishes the experiment (``--resume OUT``), which reads 
 runs the others and writes the reports of an uninterrupted experiment (see ``store``).
 
 Rooms: ``paper`` (the methods and the paper's numbers), ``run`` (one run, many runs),
+``batched`` (the lockstep batches),
 ``progress`` (the progress on stderr), ``store`` (the run folder, ``--resume``), ``stats``
 (t intervals), ``report`` (results.md, results.json, sweep.md), ``plots`` (the PNGs),
 ``sweep`` (``--sweep``), ``cli`` (the command).

@@ -56,6 +56,9 @@ from khepera_rt.task import RewardDetector
 
 STOP_CHECK_EVERY = 64
 """A batch looks at the stop flag every this many ticks."""
+BATCH_MAX = 64
+"""Most runs in one batch: a long sweep's runs finish (and are kept on Ctrl-C) batch by
+batch; the paper's 60 runs make one batch a core."""
 
 
 def unsupported(spec: RunSpec) -> str | None:
@@ -73,8 +76,9 @@ def plan_batches(
 ) -> tuple[list[list[int]], list[int]]:
     """Batches of the runs ``todo`` (positions in ``specs``) and the runs left to the
     reference path.  Runs that can share an engine are cut into ``jobs`` batches of about
-    equal size, consecutive in ``specs`` (whose order is run-major, so each batch holds every
-    method and the batches cost about the same)."""
+    equal size (more, of at most :data:`BATCH_MAX` runs, when there are many), consecutive in
+    ``specs`` (whose order is run-major, so each batch holds every method and the batches
+    cost about the same)."""
     groups: dict[tuple[Any, ...], list[int]] = {}
     rest = []
     for i in todo:
@@ -84,7 +88,7 @@ def plan_batches(
             rest.append(i)
     batches = []
     for members in groups.values():
-        parts = max(1, min(jobs, len(members)))
+        parts = max(1, min(len(members), max(jobs, -(-len(members) // BATCH_MAX))))
         bounds = np.linspace(0, len(members), parts + 1).round().astype(int).tolist()
         batches += [members[a:b] for a, b in itertools.pairwise(bounds) if b > a]
     return batches, rest

@@ -166,7 +166,8 @@ def resume_command(args: argparse.Namespace, out: Path) -> str:
     words = ["khepera-rt", "experiment"]
     for flag, dest in (("--runs", "runs"), ("--steps", "steps"), ("--methods", "methods"),
                        ("--arena", "arena"), ("--seed", "seed"), ("--config", "config"),
-                       ("--sweep", "sweep"), ("--jobs", "jobs")):  # fmt: skip
+                       ("--sweep", "sweep"), ("--jobs", "jobs"),
+                       ("--engine", "engine")):  # fmt: skip
         value = getattr(args, dest)
         if value != defaults[dest]:
             words += [flag, str(value)]
