@@ -38,12 +38,12 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import msgspec
 import numpy as np
 
-from khepera_rt.client import Readings, action_speeds, reading_check
+from khepera_rt.client import action_speeds, reading_check
 from khepera_rt.config import Config
 from khepera_rt.experiment import run as run_mod
 from khepera_rt.experiment.run import RunResult, RunSpec, RunStopped
@@ -218,6 +218,8 @@ def run_batch(specs: Sequence[RunSpec], stop: Any = None) -> list[RunResult]:
     at: list[list[dict[str, float]]] = [[] for _ in range(n)]
     curve: list[list[float]] = [[] for _ in range(n)]
     deadline = 0.0
+    assessors = [run.detector.assess for run in runs]
+    step = agents.step
     for k in range(steps):
         if stop is not None and k % STOP_CHECK_EVERY == 0 and stop.is_set():
             raise RunStopped(f"batch of {n} runs: stopped at step {k}")
@@ -240,7 +242,9 @@ def run_batch(specs: Sequence[RunSpec], stop: Any = None) -> list[RunResult]:
         movers: list[int] = []
         left: list[int] = []
         right: list[int] = []
-        for i, (run, row, gone) in enumerate(zip(runs, rows, lost.tolist(), strict=True)):
+        for i, (run, assess, row, gone) in enumerate(
+            zip(runs, assessors, rows, lost.tolist(), strict=True)
+        ):
             if gone:
                 # the tick is lost to the learner; the wheels keep the last speeds
                 run.link_faults += 1
@@ -249,15 +253,15 @@ def run_batch(specs: Sequence[RunSpec], stop: Any = None) -> list[RunResult]:
                 continue
             # the detector only indexes the readings: lists, without Readings' validation
             # (the engine's readings are in range by construction)
-            readings = cast(Readings, _Readings(row[:8], row[8:]))
-            outcome = run.detector.assess(readings, run.last_action)
-            reward = float(outcome.reward)
+            outcome = assess(_Readings(row[:8], row[8:]), run.last_action)  # type: ignore[arg-type]
+            reward = outcome.reward
             run.total_reward += reward
             kind = outcome.kind
-            if kind == "obstacle":
-                run.obstacle_penalties += 1
-            elif kind == "turning":
-                run.turn_penalties += 1
+            if kind:
+                if kind == "obstacle":
+                    run.obstacle_penalties += 1
+                elif kind == "turning":
+                    run.turn_penalties += 1
             if outcome.collision:
                 run.collisions += 1
             if outcome.goal:
@@ -270,7 +274,7 @@ def run_batch(specs: Sequence[RunSpec], stop: Any = None) -> list[RunResult]:
                 has_last[i] = False
                 episode_starts[i].append(k)
             else:
-                action = agents.step(i, reward)
+                action = step(i, reward)
                 run.last_action = action
                 movers.append(i)
                 speed_l, speed_r = run.speeds[action]
@@ -281,14 +285,14 @@ def run_batch(specs: Sequence[RunSpec], stop: Any = None) -> list[RunResult]:
         if xs is not None and ys is not None:
             xs[k] = engine.x
             ys[k] = engine.y
-        step = k + 1
-        if step % curve_every == 0:
+        done = k + 1
+        if done % curve_every == 0:
             for i, run in enumerate(runs):
                 curve[i].append(run.total_reward)
-        if step % every == 0 or step == steps:
+        if done % every == 0 or done == steps:
             for i, run in enumerate(runs):
                 at[i].append({
-                    "step": step, "total_reward": run.total_reward, "goals": run.goals,
+                    "step": done, "total_reward": run.total_reward, "goals": run.goals,
                     "collisions": run.collisions,
                     "obstacle_penalties": run.obstacle_penalties,
                     "turn_penalties": run.turn_penalties, "states": agents.states_entered(i),
