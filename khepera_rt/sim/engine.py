@@ -147,10 +147,11 @@ def light_response(distance_mm: float, angle_rad: float = 0.0, intensity: float 
     return max(DARK_LEVEL - drop * max(0.0, math.cos(angle_rad)), LIGHT_FLOOR)
 
 
-def noise_block(seed: int, stream: int, block: int, shape: tuple[int, ...]) -> np.ndarray:
-    """Standard normals of one noise block: a robot's ``stream`` for ``block`` (counter-based)."""
+def noise_block(seed: int, stream: int, block: int, out: np.ndarray) -> np.ndarray:
+    """Standard normals of one noise block, a robot's ``stream`` for ``block`` (counter-based),
+    written into ``out`` (a C-contiguous float array of the block's shape) and returned."""
     seq = np.random.SeedSequence(seed, spawn_key=(stream, block))
-    return np.random.Generator(np.random.PCG64(seq)).standard_normal(shape)
+    return np.random.Generator(np.random.PCG64(seq)).standard_normal(out=out)
 
 
 def _point_segment_distance(
@@ -446,8 +447,10 @@ class Engine:
         """Make :attr:`_wheel` hold the wheels' noise factors of ``block`` for ``robots``."""
         stale = robots[self._wheel_block[robots] != block]
         for i in stale.tolist():
-            z = noise_block(self.seeds[i], _STREAM_WHEEL, block, (NOISE_BLOCK, 2))
-            self._wheel[i] = np.clip(1.0 + WHEEL_NOISE_SD * z, 2.0 - _WHEEL_CLIP, _WHEEL_CLIP)
+            f = noise_block(self.seeds[i], _STREAM_WHEEL, block, self._wheel[i])
+            f *= WHEEL_NOISE_SD
+            f += 1.0
+            np.clip(f, 2.0 - _WHEEL_CLIP, _WHEEL_CLIP, out=f)
             self._wheel_block[i] = block
 
     def _integrate(self, robots: np.ndarray, s: int, n: int) -> None:
@@ -474,9 +477,7 @@ class Engine:
             block = index // NOISE_BLOCK
             due = idx[(self._sensor_block[idx] != block) & (self.sample_index[idx] != index)]
             for i in due.tolist():
-                self._sensor_z[i] = noise_block(
-                    self.seeds[i], _STREAM_SENSOR, block, (NOISE_BLOCK, 16)
-                )
+                noise_block(self.seeds[i], _STREAM_SENSOR, block, self._sensor_z[i])
                 self._sensor_block[i] = block
         g = self.grid
         _sample_kernel(
