@@ -322,6 +322,12 @@ class Engine:
     ) -> None:
         if shared:
             raise NotImplementedError("robots sharing one arena do not see each other yet")
+        global _WARM
+        if not _WARM:
+            # the kernels load (or compile) on their first call, 0.2 s or more: at the first
+            # engine of a process, not at a real-time robot's first tick
+            _WARM = True
+            warm_up()
         if len(seeds) == 0:
             raise ValueError("an engine needs at least one robot")
         n = len(seeds)
@@ -497,6 +503,10 @@ class Engine:
         for i in range(k):
             _model_one(float(x[i]), float(y[i]), float(th[i]), *g.kernel_args, out[i])
         return out[:, :8], out[:, 8:]
+
+_WARM = False
+"""Whether this process has loaded the kernels (:func:`warm_up`)."""
+
 
 def warm_up() -> None:
     """Compile (or load from numba's cache) every kernel now: a process that forks workers
