@@ -109,13 +109,11 @@ _RAY_SENSOR = np.repeat(np.arange(8), len(IR_RAY_OFFSETS_DEG))
 _RAY_ANGLE = _SH[_RAY_SENSOR] + np.radians(np.tile(IR_RAY_OFFSETS_DEG, 8))
 _RCX, _RCY = np.cos(_RAY_ANGLE), np.sin(_RAY_ANGLE)
 _N_IR_RAYS = len(_RAY_ANGLE)
-_RAY_INDEX = np.arange(_N_IR_RAYS)
 _RAY_WEIGHTS = np.asarray(IR_RAY_WEIGHTS)
 _S_LOCAL = _SX + 1j * _SY
 _S_ALL = np.concatenate((_S_LOCAL[_RAY_SENSOR], _S_LOCAL))
 """Origins of the 24 IR rays, then of the 8 light rays, in the robot frame."""
 _H_LOCAL = _HX + 1j * _HY
-_H_CONJ = _H_LOCAL.conjugate()
 _R_LOCAL = _RCX + 1j * _RCY
 _SENSOR_REACH = float(np.max(np.hypot(_SX, _SY))) + 1.0
 """Farthest sensor from the body's centre, mm (plus a margin)."""
@@ -218,7 +216,8 @@ class _ArenaGrid:
         cy = (self.y0 + (iy.ravel() + 0.5) * self.CELL).astype(float)
         a, b = arena.seg_a, arena.seg_b
         dist = _point_segment_distance(cx, cy, a, b)
-        self.clear: list[float] = (dist.min(axis=1) - half).tolist()
+        self.clear = dist.min(axis=1) - half
+        """Per cell, a lower bound of the gap from any point of the cell to the walls, mm."""
         refl = arena.seg_reflectance
         ir_reach = BODY_RADIUS_MM + IR_TABLE_MM[-1] + half
         # A segment can shadow a sensor in the cell only if it comes within (half cell +
@@ -247,7 +246,6 @@ class _ArenaGrid:
         self.sh_n, (self.sh_ax, self.sh_ay, self.sh_ex, self.sh_ey, self.sh_height) = _padded(
             sh, (a[:, 0], a[:, 1], b[:, 0] - a[:, 0], b[:, 1] - a[:, 1], heights)
         )
-        self.clear_arr = np.asarray(self.clear)
         lamp_h = SENSOR_HEIGHT_MM if arena.lamp_height is None else arena.lamp_height
         self.line_base = SENSOR_HEIGHT_MM
         self.line_rise = lamp_h - SENSOR_HEIGHT_MM
@@ -261,13 +259,8 @@ class _ArenaGrid:
         )
         """The grid as the sensor kernels take it (after the pose)."""
 
-    def cells_of(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """:meth:`cell_of` of arrays of points (truncation toward zero, as ``int()``)."""
-        i = np.clip(np.trunc((x - self.x0) / self.CELL), 0, self.nx - 1).astype(np.int64)
-        j = np.clip(np.trunc((y - self.y0) / self.CELL), 0, self.ny - 1).astype(np.int64)
-        return i * self.ny + j
-
     def cell_of(self, x: float, y: float) -> int:
+        """The cell of a point (the kernels compute the same inline)."""
         i = min(max(int((x - self.x0) / self.CELL), 0), self.nx - 1)
         j = min(max(int((y - self.y0) / self.CELL), 0), self.ny - 1)
         return i * self.ny + j
@@ -306,10 +299,13 @@ class Engine:
     only the pairwise distances of the position arrays, which is why the state is laid out
     by robot rather than by object.  It is not implemented yet and is refused.
 
-    Work is vectorised over robots and, between walls, over the sub-steps of a chunk (the
-    running sums are sequential accumulations, so every sum is formed in the order of the
-    scalar integration it replaced and the bits are the same).  Only robots near a wall step
-    sub-step by sub-step, for the swept collision test.
+    The work is done a call for all robots: the commands and the noise blocks (numpy) in
+    Python, the integration, the sweeps and the sensor rays in compiled loops over the robots
+    (numba, below), each operation the IEEE one written in the order written, so that the
+    bits are those of the scalar model this engine replaced (checked on 18,000 mixed commands
+    when it landed: every reading, counter and pose the same).  Time moves in chunks of at
+    most 25 sub-steps within one noise block; a chunk's broad phase lists the walls a robot
+    could reach, and only its moves that could touch them are swept.
     """
 
     def __init__(
@@ -469,7 +465,7 @@ class Engine:
             robots, s % NOISE_BLOCK, n, self.noise, self.x, self.y, self.theta, self.drive,
             self.counter, self.blocked, self._wheel, self._seg_ax, self._seg_ay,
             self._seg_ux, self._seg_uy, self._seg_len, self._seg_dx, self._seg_dy,
-            self._seg_len2, g.clear_arr, g.x0, g.y0, g.CELL, g.nx, g.ny,
+            self._seg_len2, g.clear, g.x0, g.y0, g.CELL, g.nx, g.ny,
         )  # fmt: skip
 
     # --- sensors ----------------------------------------------------------------------------
