@@ -77,9 +77,18 @@ def test_batches_are_balanced_and_keep_every_run() -> None:
     json.dumps([specs[i].config for i in batches[0]])  # a batch travels to a worker as builtins
 
 
+def _children(pid: int) -> list[str]:
+    """The processes ``pid`` has started (Linux)."""
+    try:
+        return Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    except OSError:
+        return []
+
+
 def test_ctrl_c_stops_a_batched_experiment_and_resume_finishes_it(tmp_path: Path) -> None:
-    # 120,000 steps in 2 batches: about a second each, so the interrupt, sent as soon as the
-    # run folder exists, lands while they run; what finished is kept, the rest resumes
+    # 120,000 steps in 2 batches of about a second: the interrupt, sent as soon as the
+    # command has started its worker processes, lands while they run; what finished is
+    # kept, the rest resumes
     flags = ["--runs", "10", "--steps", "4000", "--no-plots", "--quiet", "--jobs", "2"]
     out = tmp_path / "exp"
     proc = subprocess.Popen(
@@ -88,7 +97,7 @@ def test_ctrl_c_stops_a_batched_experiment_and_resume_finishes_it(tmp_path: Path
     )  # fmt: skip
     try:
         deadline = time.monotonic() + 120
-        while not (out / "runs" / MANIFEST).exists():
+        while not ((out / "runs" / MANIFEST).exists() and _children(proc.pid)):
             assert proc.poll() is None, proc.communicate()[1]
             assert time.monotonic() < deadline
             time.sleep(0.005)

@@ -114,15 +114,16 @@ def run_batches(
     if ctx.get_start_method() == "fork":
         # forked workers inherit the compiled kernels (loading them costs each ~0.2 s)
         warm_up()
-    stop = ctx.Event()
-    pool = ProcessPoolExecutor(
-        max_workers=min(jobs, len(batches)), mp_context=ctx,
-        initializer=run_mod._worker_init, initargs=(stop,),
-    )  # fmt: skip
     futures: dict[Future[list[RunResult]], Sequence[int]] = {}
-    try:
+    with run_mod.sigint_deferred():
+        stop = ctx.Event()
+        pool = ProcessPoolExecutor(
+            max_workers=min(jobs, len(batches)), mp_context=ctx,
+            initializer=run_mod._worker_init, initargs=(stop,),
+        )  # fmt: skip
         for batch in batches:
             futures[pool.submit(_batch_worker, [specs[i] for i in batch])] = batch
+    try:
         for fut in as_completed(futures):
             for i, result in zip(futures[fut], fut.result(), strict=True):
                 finish(i, result)

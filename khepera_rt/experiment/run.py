@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import multiprocessing
 import os
 import signal
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from typing import Any
@@ -325,6 +326,22 @@ def _run_here(
             signal.signal(signal.SIGINT, previous)
 
 
+@contextlib.contextmanager
+def sigint_deferred() -> Iterator[None]:
+    """Hold Ctrl-C back while a process pool is made and fed: a KeyboardInterrupt inside
+    ``submit``, before the pool's manager thread has started, leaves a pool that cannot be
+    shut down (``cannot join thread before it is started``) and workers that keep the
+    process alive.  The signal is delivered when the block ends (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
 def _run_pool(
     specs: Sequence[RunSpec],
     todo: Sequence[int],
@@ -332,14 +349,15 @@ def _run_pool(
     finish: Callable[[int, RunResult], None],
 ) -> None:
     ctx = multiprocessing.get_context()
-    stop = ctx.Event()
-    pool = ProcessPoolExecutor(
-        max_workers=jobs, mp_context=ctx, initializer=_worker_init, initargs=(stop,)
-    )
     futures: dict[Future[RunResult], int] = {}
-    try:
+    with sigint_deferred():
+        stop = ctx.Event()
+        pool = ProcessPoolExecutor(
+            max_workers=jobs, mp_context=ctx, initializer=_worker_init, initargs=(stop,)
+        )
         for i in todo:
             futures[pool.submit(run_one, specs[i])] = i
+    try:
         for fut in as_completed(futures):
             finish(futures[fut], fut.result())
     except BaseException:
