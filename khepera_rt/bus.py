@@ -217,6 +217,9 @@ BIND_RETRY_S = 3.0
 """How long ``serve`` retries an endpoint that is still in use, seconds: right after a
 ``kill -9`` of a previous serve the port can stay taken for a moment."""
 _BIND_RETRY_DELAY_S = 0.25
+OPEN_NOTICE_S: Final = 3.0
+"""After this long inside ``zenoh.open`` a notice says what it waits for: a zenoh client
+(``mode: "client"``, ``connect/timeout_ms: -1``) waits for its router for ever, silently."""
 
 
 def open_session(
@@ -234,6 +237,18 @@ def open_session(
     said = False
     while True:
         conf = zenoh_config(bus, role)
+        notice = threading.Timer(
+            OPEN_NOTICE_S,
+            log.warning,
+            args=(
+                "still opening the zenoh session on %s after %g s: a zenoh client waits until "
+                "its router answers (is the router running and reachable?); Ctrl-C stops",
+                where,
+                OPEN_NOTICE_S,
+            ),
+        )
+        notice.daemon = True
+        notice.start()
         try:
             return zenoh.open(conf)
         except Exception as exc:
@@ -255,6 +270,8 @@ def open_session(
                 else ""
             )
             raise BusError(f"cannot open the zenoh session on {where}: {exc}{hint}") from None
+        finally:
+            notice.cancel()
 
 
 EVENT_HISTORY: Final = 32
