@@ -63,8 +63,3 @@ def test_a_batch_in_position_mode_matches_robots_alone() -> None:
             robot.advance_to_step(7 * tick)
             assert (batch.x[i], batch.y[i], batch.theta[i]) == (robot.x, robot.y, robot.theta)
     assert alone[0].on_target == (True, True)
-
-
-def test_robots_sharing_an_arena_are_refused_until_they_can_see_each_other() -> None:
-    with pytest.raises(NotImplementedError):
-        Engine(load_arena("default"), [1, 2], shared=True)

@@ -31,6 +31,8 @@ Sensors, eight at the real poses (``shared/khepera-protocol.md``):
   table for a 50 W lamp (400 at 550 mm, 250 at 200 mm, 100 at 100 mm, 75 at 75 mm), ``d`` the
   sensor-lamp distance and ``a`` the angle off the sensor's axis; a wall between the sensor
   and the lamp leaves it dark (500); floor 50; Gaussian noise of sd ``2 + 2 %``.
+  Other robots (``shared=True``) cast no shadows: the lamp stands above them, and the
+  light sensors see past them (a simplification, stated here).
 * Readings refresh every 20 ms as on the robot: requests within one refresh period get the
   same reading.
 
@@ -294,10 +296,20 @@ class Engine:
     SimulatedKhepera`; the batched experiment drives one engine of many robots.
 
     Arenas: ``shared=False`` puts every robot in its own copy of the arena (the runs of an
-    experiment: they never meet).  Robots that share an arena (``shared=True``, later
-    multi-robot work) would see each other as discs of :data:`BODY_RADIUS_MM`; that needs
-    only the pairwise distances of the position arrays, which is why the state is laid out
-    by robot rather than by object.  It is not implemented yet and is refused.
+    experiment: they never meet).  ``shared=True`` puts them all in one arena, where they
+    meet as discs of :data:`BODY_RADIUS_MM`:
+
+    * each IR ray also hits the other robots' bodies, white (reflectance 1, as a wall of
+      the default reflectance), found exactly (a ray against a circle);
+    * each sub-step's translation is also swept against the other robots' discs (a moving
+      disc against a standing one: contact at centre distance ``2 * BODY_RADIUS_MM``) and
+      cut at first contact, as against a wall; rotation is never blocked.  Time then moves
+      one sub-step at a time for all robots together (a robot moves against the others'
+      poses of that sub-step, in index order), so no two bodies ever overlap;
+    * the light sensors do not see the other robots: they cast no shadows.
+
+    :meth:`model` stays the walls-only model (its poses are not the engine's robots).  The
+    non-shared path is untouched by this: its bits are those it had before.
 
     The work is done a call for all robots: the commands and the noise blocks (numpy) in
     Python, the integration, the sweeps and the sensor rays in compiled loops over the robots
@@ -316,8 +328,6 @@ class Engine:
         noise: bool = True,
         shared: bool = False,
     ) -> None:
-        if shared:
-            raise NotImplementedError("robots sharing one arena do not see each other yet")
         global _WARM
         if not _WARM:
             # the kernels load (or compile) on their first call, 0.2 s or more: at the first
@@ -331,6 +341,7 @@ class Engine:
         self.n = n
         self.seeds = [int(s) for s in seeds]
         self.noise = noise
+        self.shared = bool(shared)
         self.grid = grid_for(arena)
         self.step = 0
         """Sub-steps integrated since the start (all robots); time is ``step * SUBSTEP_S``."""
@@ -344,7 +355,7 @@ class Engine:
         self.counter = np.zeros((n, 2))
         """Wheel position counters, pulses."""
         self.blocked = np.zeros(n, dtype=bool)
-        """A wall stopped the robot's last moving sub-step."""
+        """A wall (or, shared, another robot) stopped the robot's last moving sub-step."""
         self.position_mode = np.zeros(n, dtype=bool)
         self.position_target = np.zeros((n, 2))
         """Counter targets of position mode (``C``), pulses."""
@@ -397,7 +408,11 @@ class Engine:
         """Put one robot at a pose (mm, mm, rad), as a hand would (no check here)."""
         self.x[robot], self.y[robot], self.theta[robot] = float(x), float(y), float(theta)
         self.blocked[robot] = False
-        self.sample_index[robot] = -1
+        if self.shared:
+            # the others see this robot where it now stands, from their next reading on
+            self.sample_index[:] = -1
+        else:
+            self.sample_index[robot] = -1
 
     # --- motion -----------------------------------------------------------------------------
 
@@ -408,6 +423,16 @@ class Engine:
             return
         start = self.step
         pos = self.position_mode
+        if self.shared:
+            # One sub-step at a time for every robot, so that each moves against the others'
+            # poses of that sub-step (chunks would let one robot run ahead of the rest).
+            pos_list = np.flatnonzero(pos).tolist()
+            for s in range(start, target):
+                for i in pos_list:
+                    self._profile_step(i)
+                self._integrate(self._all, s, 1)
+            self.step = target
+            return
         if not pos.any():
             speed_robots, pos_robots = self._all, None
         else:
@@ -465,7 +490,7 @@ class Engine:
             robots, s % NOISE_BLOCK, n, self.noise, self.x, self.y, self.theta, self.drive,
             self.counter, self.blocked, self._wheel, self._seg_ax, self._seg_ay,
             self._seg_ux, self._seg_uy, self._seg_len, self._seg_dx, self._seg_dy,
-            self._seg_len2, g.clear, g.x0, g.y0, g.CELL, g.nx, g.ny,
+            self._seg_len2, g.clear, g.x0, g.y0, g.CELL, g.nx, g.ny, self.shared,
         )  # fmt: skip
 
     # --- sensors ----------------------------------------------------------------------------
@@ -482,9 +507,11 @@ class Engine:
                 noise_block(self.seeds[i], _STREAM_SENSOR, block, self._sensor_z[i])
                 self._sensor_block[i] = block
         g = self.grid
+        # shared: every robot's body is an IR target for the others (the kernel skips self)
+        bx, by = (self.x, self.y) if self.shared else (_NO_BODIES, _NO_BODIES)
         _sample_kernel(
             idx, index, self.noise, self.x, self.y, self.theta, self._sensor_z,
-            self.sample_index, self.sample, *g.kernel_args,
+            self.sample_index, self.sample, *g.kernel_args, bx, by,
         )  # fmt: skip
         return self.sample[idx]
 
@@ -497,7 +524,8 @@ class Engine:
         k = len(x)
         out = np.empty((k, 16))
         for i in range(k):
-            _model_one(float(x[i]), float(y[i]), float(th[i]), *g.kernel_args, out[i])
+            _model_one(float(x[i]), float(y[i]), float(th[i]), *g.kernel_args, _NO_BODIES,
+                       _NO_BODIES, -1, out[i])  # fmt: skip
         return out[:, :8], out[:, 8:]
 
 _WARM = False
@@ -538,6 +566,10 @@ _H_X = np.ascontiguousarray(_H_LOCAL.real)
 _H_Y = np.ascontiguousarray(_H_LOCAL.imag)
 _R_X = np.ascontiguousarray(_R_LOCAL.real)
 _R_Y = np.ascontiguousarray(_R_LOCAL.imag)
+_NO_BODIES = np.zeros(0)
+"""No other robots' centres (an arena of one's own)."""
+_BODY_IR_REACH = BODY_RADIUS_MM + _SENSOR_REACH + IR_TABLE_MM[-1]
+"""Centre distance beyond which another robot's body gives no IR reading, mm."""
 
 
 @numba.njit(cache=True)
@@ -601,15 +633,55 @@ def _sweep(
 
 
 @numba.njit(cache=True)
+def _sweep_bodies(
+    i: int, px: float, py: float, mx: float, my: float, xs: np.ndarray, ys: np.ndarray
+) -> float:
+    """Earliest fraction t in [0, 1] of robot ``i``'s move (mx, my) from (px, py) at which
+    its disc touches another robot's (centres ``xs``, ``ys``); >= 1 when the move is free.
+
+    Two discs of radius r touch when their centres are 2r apart: the move of a point against
+    a circle of radius 2r (the corners of :func:`_sweep`).  As against a wall, only contact
+    the move drives into counts: robots touching may part or slide past each other.
+    """
+    reach = 2.0 * BODY_RADIUS_MM
+    r2 = reach * reach
+    m2 = mx * mx + my * my
+    step = math.sqrt(m2)
+    best = 2.0
+    for j in range(len(xs)):
+        if j == i:
+            continue
+        fx = px - xs[j]
+        fy = py - ys[j]
+        c = fx * fx + fy * fy - r2
+        b = fx * mx + fy * my
+        if c <= 0.0:
+            if b < 0.0:
+                return 0.0
+            continue
+        if b >= 0.0 or math.sqrt(fx * fx + fy * fy) > reach + step:
+            continue
+        disc = b * b - m2 * c
+        if disc < 0.0:
+            continue
+        t = (-b - math.sqrt(disc)) / m2
+        if t < best:
+            best = t
+    return best
+
+
+@numba.njit(cache=True)
 def _integrate_kernel(
     robots: np.ndarray, start: int, n: int, noise: bool, xs: np.ndarray, ys: np.ndarray,
     ths: np.ndarray, drive: np.ndarray, counter: np.ndarray, blocked_out: np.ndarray,
     wheel: np.ndarray, ax: np.ndarray, ay: np.ndarray, ux: np.ndarray, uy: np.ndarray,
     length: np.ndarray, dx: np.ndarray, dy: np.ndarray, len2: np.ndarray, clear: np.ndarray,
-    gx0: float, gy0: float, cell: float, nx: int, ny: int,
+    gx0: float, gy0: float, cell: float, nx: int, ny: int, shared: bool,
 ) -> None:  # fmt: skip
     """``n`` sub-steps from position ``start`` of the noise block for each robot of ``robots``
-    (its wheel factors loaded in ``wheel``), in place."""
+    (its wheel factors loaded in ``wheel``), in place.  ``shared``: each move is also swept
+    against the other robots' discs at their present poses (``xs``, ``ys``; the caller then
+    steps one sub-step at a time, so that those are the poses of the same sub-step)."""
     radius = BODY_RADIUS_MM
     k = MM_PER_PULSE
     inv_b = 1.0 / WHEEL_BASE_MM
@@ -672,19 +744,18 @@ def _integrate_kernel(
                 my = chord * math.sin(th + half)
                 step_len = abs(chord)
                 travelled += step_len
+                t = 2.0
                 if m and travelled >= margin:
                     t = _sweep(x, y, mx, my, near, m, ax, ay, ux, uy, length)
-                    if t < 1.0:
-                        # Stop just short of contact (1e-6 mm) so the next sweep starts clear.
-                        back = 1e-6 / step_len
-                        t = max(0.0, t - back)
-                        blocked = True
-                        x += t * mx
-                        y += t * my
-                    else:
-                        blocked = False
-                        x += mx
-                        y += my
+                if shared:
+                    t = min(t, _sweep_bodies(i, x, y, mx, my, xs, ys))
+                if t < 1.0:
+                    # Stop just short of contact (1e-6 mm) so the next sweep starts clear.
+                    back = 1e-6 / step_len
+                    t = max(0.0, t - back)
+                    blocked = True
+                    x += t * mx
+                    y += t * my
                 else:
                     blocked = False
                     x += mx
@@ -728,15 +799,26 @@ def _model_one(
     ir_ey: np.ndarray, ir_refl: np.ndarray, sh_n: np.ndarray, sh_ax: np.ndarray,
     sh_ay: np.ndarray, sh_ex: np.ndarray, sh_ey: np.ndarray, sh_height: np.ndarray,
     lamp_x: float, lamp_y: float, intensity: float, line_base: float, line_rise: float,
-    out: np.ndarray,
+    bx: np.ndarray, by: np.ndarray, skip: int, out: np.ndarray,
 ) -> None:  # fmt: skip
     """The noise-free readings at one pose into ``out`` (16: proximity, then light).
 
     The 24 IR rays and the 8 sensor-to-lamp rays, each cast against the walls the pose's
     arena cell lists (a ray o + t d meets the wall a + u e where t = cross(a - o, e) /
-    cross(d, e) and u = cross(a - o, d) / cross(d, e))."""
+    cross(d, e) and u = cross(a - o, d) / cross(d, e)).  The IR rays also meet the bodies
+    centred at ``bx``, ``by`` but the ``skip``-th (the robot's own), white discs of
+    :data:`BODY_RADIUS_MM` (a ray o + t d meets the circle at t = -b - sqrt(b^2 - c), with
+    f = o - centre, b = f.d, c = f.f - r^2); they cast no shadows."""
     c = math.cos(th)
     s = math.sin(th)
+    # the bodies within IR reach of this one (any farther gives a reading of 0 anyway)
+    near_bodies = np.empty(len(bx), dtype=np.int64)
+    n_bodies = 0
+    for j in range(len(bx)):
+        if j != skip and math.hypot(bx[j] - x, by[j] - y) < _BODY_IR_REACH:
+            near_bodies[n_bodies] = j
+            n_bodies += 1
+    body_r2 = BODY_RADIUS_MM * BODY_RADIUS_MM
     ci = min(max(int((x - gx0) / cell_mm), 0), nx - 1)
     cj = min(max(int((y - gy0) / cell_mm), 0), ny - 1)
     cell = ci * ny + cj
@@ -766,6 +848,17 @@ def _model_one(
                 if t > 1e-9 and 0.0 <= u <= 1.0 and t < best:
                     best = t
                     refl = ir_refl[cell, w]
+            for jj in range(n_bodies):
+                j = near_bodies[jj]
+                fx = ox - bx[j]
+                fy = oy - by[j]
+                b = fx * ddx + fy * ddy
+                disc = b * b - (fx * fx + fy * fy - body_r2)
+                if disc >= 0.0:
+                    t = -b - math.sqrt(disc)
+                    if t > 1e-9 and t < best:
+                        best = t
+                        refl = 1.0
             value_sum += _interp(best, _IR_D, _IR_V, 0.0) * refl * _RAY_WEIGHTS[ray]
         out[sensor] = value_sum
         r = _N_IR_RAYS + sensor
@@ -806,10 +899,12 @@ def _sample_kernel(
     ir_ax: np.ndarray, ir_ay: np.ndarray, ir_ex: np.ndarray, ir_ey: np.ndarray,
     ir_refl: np.ndarray, sh_n: np.ndarray, sh_ax: np.ndarray, sh_ay: np.ndarray,
     sh_ex: np.ndarray, sh_ey: np.ndarray, sh_height: np.ndarray, lamp_x: float,
-    lamp_y: float, intensity: float, line_base: float, line_rise: float,
+    lamp_y: float, intensity: float, line_base: float, line_rise: float, bx: np.ndarray,
+    by: np.ndarray,
 ) -> None:  # fmt: skip
     """The readings of refresh period ``index`` for the ``robots`` whose cached sample is of
-    another period: the model, the noise (sd ``a + b * value``), rounded and clipped."""
+    another period: the model, the noise (sd ``a + b * value``), rounded and clipped.
+    ``bx``, ``by``: the robots' centres that the IR rays also meet (empty: none)."""
     values = np.empty(16)
     row = index % NOISE_BLOCK
     for i in robots:
@@ -817,7 +912,8 @@ def _sample_kernel(
             continue
         _model_one(xs[i], ys[i], ths[i], gx0, gy0, cell_mm, nx, ny, ir_n, ir_ax, ir_ay,
                    ir_ex, ir_ey, ir_refl, sh_n, sh_ax, sh_ay, sh_ex, sh_ey, sh_height,
-                   lamp_x, lamp_y, intensity, line_base, line_rise, values)  # fmt: skip
+                   lamp_x, lamp_y, intensity, line_base, line_rise, bx, by, i,
+                   values)  # fmt: skip
         for k in range(16):
             v = values[k]
             if noise:
