@@ -14,6 +14,11 @@ When it stops it logs how far the robot went since the last command that set its
 (``since the last motion command: command=D,8,8 ... wheels=64.00mm``): the measure of what a
 robot does by itself once its host is gone.
 
+Several robots in one arena: ``khepera-rt sim --robots N`` serves N robots of one shared arena
+(each sees the others on its IR sensors and is stopped by their bodies), each on its own pty:
+it prints the N device paths, one a line, robot 1 first, then serves them all.  Robot k has
+seed ``--seed + k - 1``; the start poses are drawn apart from the start region.
+
 Plotting: ``khepera-rt sim --arena aliased --plot out.png [--trajectory run.csv]`` draws the
 arena, the light map, the robot with its sensors and the trajectory, and exits; a bare
 ``--plot`` writes ``<arena name>.png`` (here ``aliased.png``) in the current folder.
@@ -31,7 +36,7 @@ import signal
 import sys
 from pathlib import Path
 
-from khepera_rt.sim.arena import ArenaError, arena_path, load_arena, shipped_arenas
+from khepera_rt.sim.arena import Arena, ArenaError, arena_path, load_arena, shipped_arenas
 from khepera_rt.sim.firmware import FaultPlan, SimulatedFirmware, make_firmware
 
 PLOT_DEFAULT = Path("<arena name>.png")
@@ -54,6 +59,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--arena", default="default", help=f"a shipped arena ({shipped}) or a TOML file"
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of every random stream")
+    parser.add_argument("--robots", type=int, default=1, metavar="N",
+                        help="N robots in one shared arena, each on its own pty")  # fmt: skip
     parser.add_argument("--no-noise", action="store_true", help="no sensor or wheel noise")
     parser.add_argument("--baud", type=int, default=None,
                         help="model this line speed's wire time (11 bits a character)")  # fmt: skip
@@ -149,6 +156,8 @@ def main(args: argparse.Namespace) -> int:
     if problem:
         print(f"khepera-rt sim: {problem}", file=sys.stderr)
         return 2
+    if args.robots > 1:
+        return _serve_shared(arena, args, faults)
     fw = make_firmware(arena, seed=args.seed, noise=not args.no_noise, faults=faults,
                        lockstep=args.lockstep)  # fmt: skip
     from khepera_rt.sim.pty import serve_pty
@@ -201,6 +210,53 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
+def _serve_shared(arena: Arena, args: argparse.Namespace, faults: FaultPlan) -> int:
+    """``--robots N``: N robots of one shared arena, each on its own pty, until a signal."""
+    from khepera_rt.sim.shared import serve_shared, shared_firmwares
+
+    try:
+        fws = shared_firmwares(arena, args.robots, seed=args.seed, noise=not args.no_noise,
+                               faults=faults)  # fmt: skip
+    except ValueError as exc:
+        print(f"khepera-rt sim: {exc}", file=sys.stderr)
+        return 2
+    stop = False
+    # one wake-up pipe per robot's thread: a byte read by one thread wakes no other
+    pipes = [os.pipe() for _ in fws]
+
+    def on_signal(signum: int, frame: object) -> None:
+        nonlocal stop
+        stop = True
+        for _, w in pipes:
+            with contextlib.suppress(OSError):
+                os.write(w, b"x")
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    parent = os.getppid()
+
+    def should_stop() -> bool:
+        return stop or (bool(args.exit_with_parent) and os.getppid() != parent)
+
+    def log(text: str) -> None:
+        with contextlib.suppress(OSError):
+            print(f"khepera-rt sim: {text}", file=sys.stderr, flush=True)
+
+    def on_ready(paths: list[str]) -> None:
+        log(f"serving {len(paths)} robots in one arena {arena.name!r} seed {args.seed}"
+            f" (faults: {faults.describe()})")  # fmt: skip
+        with contextlib.suppress(OSError):
+            print("\n".join(paths), flush=True)
+
+    try:
+        serve_shared(fws, baud=args.baud, on_ready=on_ready, should_stop=should_stop,
+                     wakeup_fds=[r for r, _ in pipes], log=log)  # fmt: skip
+    finally:
+        for k, fw in enumerate(fws):
+            log(f"robot {k + 1}: {motion_summary(fw)}")
+    return 0
+
+
 def motion_summary(fw: SimulatedFirmware) -> str:
     """The line the simulator logs when it stops: how far the robot went since the last
     command that set its wheels (what a robot does on its own once its host is gone)."""
@@ -217,6 +273,15 @@ def motion_summary(fw: SimulatedFirmware) -> str:
 def _serving_problem(args: argparse.Namespace) -> str:
     """What is wrong with the serving flags ("" if nothing), found before the pty opens:
     a bad ``--record`` path must not surface only at exit, after the whole run."""
+    if args.robots < 1:
+        return f"--robots must be >= 1, got {args.robots}"
+    if args.robots > 1:
+        # one clock for all the robots: lockstep's "D moves time on" has no meaning there;
+        # one link and one trajectory file name one robot
+        for flag, value in (("--lockstep", args.lockstep), ("--link", args.link),
+                            ("--record", args.record)):  # fmt: skip
+            if value is not None:
+                return f"{flag} serves one robot: not with --robots {args.robots}"
     if args.baud is not None and args.baud <= 0:
         return f"--baud must be > 0, got {args.baud}"
     if args.lockstep is not None and not (math.isfinite(args.lockstep) and args.lockstep > 0):

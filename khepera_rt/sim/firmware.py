@@ -52,6 +52,8 @@ from khepera_rt.sim.arena import Arena, load_arena
 from khepera_rt.sim.robot import MM_PER_PULSE, SUBSTEP_S, SimulatedKhepera
 
 _STREAM_START = 3
+_START_DRAWS = 200
+"""Start poses drawn at most for one ``@RESET`` in a shared arena (each clear of walls)."""
 _STREAM_FAULTS = 4
 
 BIOS_VERSION = (5.02, 5.01)
@@ -197,6 +199,7 @@ class SimulatedFirmware:
         noise: bool = True,
         faults: FaultPlan | None = None,
         lockstep: float | None = None,
+        robot: SimulatedKhepera | None = None,
     ) -> None:
         if lockstep is not None and lockstep <= 0:
             raise ValueError(f"lockstep must be > 0 seconds, got {lockstep}")
@@ -208,7 +211,9 @@ class SimulatedFirmware:
         self.lockstep = lockstep
         """Lockstep clock: advance this many simulated seconds after each ``D`` request,
         instead of following a clock (the pty process's reproducible mode)."""
-        self.robot = SimulatedKhepera(arena, seed=seed, noise=noise)
+        # ``robot``: one robot of a shared engine (``khepera-rt sim --robots N``), built by the
+        # caller with its own seed; by default a robot alone in its arena
+        self.robot = robot if robot is not None else SimulatedKhepera(arena, seed=seed, noise=noise)
         self.codec = protocol.RobotCodec(sim_extensions=True)
         self._parsed: dict[bytes, list[protocol.RobotEvent]] = {}
         self._line_clean = True
@@ -246,6 +251,11 @@ class SimulatedFirmware:
         if not math.isfinite(t):
             raise ValueError(f"advance_to: time must be finite, got {t}")
         target = math.floor(t / SUBSTEP_S + 1e-6)
+        if target < self.robot.step and self.robot.engine.shared:
+            # One clock for the robots of a shared arena, moved on by whichever firmware
+            # asks first: a request that arrives while another robot's already moved the
+            # clock past it is handled at the clock's present time (never backwards).
+            target = self.robot.step
         if target < self.robot.step - 1:
             raise ValueError(f"advance_to({t}): time went backwards from {self.time:.2f} s")
         while True:
@@ -485,9 +495,15 @@ class SimulatedFirmware:
 
     def reset_episode(self) -> None:
         """Put the robot back at the start, wheels stopped (what ``@RESET`` does)."""
-        x, y, theta = self.arena.draw_start(self._start_rng)
         self.robot.set_speeds(0, 0)
-        self.robot.place(x, y, theta)
+        for _ in range(_START_DRAWS):
+            x, y, theta = self.arena.draw_start(self._start_rng)
+            # in a shared arena the start may be taken by another robot: draw again
+            if self.robot.robot_in_the_way(x, y) is None:
+                self.robot.place(x, y, theta)
+                return
+        # The start region is full of robots: this one stays where it is, stopped (as a
+        # hand would leave it), rather than on top of another.
 
     def reappear(self) -> None:
         """Undo a vanish (the pty process's ``reappear_after``): the device is back."""

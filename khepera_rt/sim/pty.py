@@ -83,17 +83,24 @@ def serve_pty(
     should_stop: Callable[[], bool] = lambda: False,
     wakeup_fd: int | None = None,
     log: Callable[[str], None] = lambda text: None,
+    lock: contextlib.AbstractContextManager[object] | None = None,
+    t0: float | None = None,
 ) -> None:
     """Serve ``fw`` behind a pty until ``should_stop()`` (checked at least every 50 ms).
 
     ``on_ready(path)`` is called once the device can be opened (and again with the new path
-    after a reappearance); ``wakeup_fd`` (a pipe's read end) wakes the loop early.
+    after a reappearance); ``wakeup_fd`` (a pipe's read end) wakes the loop early.  Several
+    firmwares over one shared engine, each served by its own thread, pass the engine's
+    ``lock`` (held around every call into the firmware) and one clock origin ``t0`` (a
+    ``time.monotonic()``; default: now).
     """
     char_time = BITS_PER_CHAR / baud if baud else 0.0
     link_path = Path(link) if link is not None else None
+    guard = lock if lock is not None else contextlib.nullcontext()
     pty = _Pty(link_path)
     on_ready(pty.path)
-    t0 = time.monotonic()
+    if t0 is None:
+        t0 = time.monotonic()
     realtime = fw.lockstep is None
     inbox: deque[tuple[float, bytes]] = deque()  # (time the last byte arrives, bytes)
     outbox: deque[tuple[float, bytes]] = deque()  # (time the last byte leaves, bytes)
@@ -111,16 +118,17 @@ def serve_pty(
         while not should_stop():
             now = time.monotonic()
             try:
-                while inbox and inbox[0][0] <= now:
-                    due, chunk = inbox.popleft()
+                with guard:
+                    while inbox and inbox[0][0] <= now:
+                        due, chunk = inbox.popleft()
+                        if realtime:
+                            fw.advance_to(due - t0)
+                        send(fw.receive(chunk), due)
                     if realtime:
-                        fw.advance_to(due - t0)
-                    send(fw.receive(chunk), due)
-                if realtime:
-                    fw.advance_to(now - t0)
-                    send(fw.poll(), now)
-                elif fw.vanished:
-                    raise DeviceVanished(5, "vanished")
+                        fw.advance_to(now - t0)
+                        send(fw.poll(), now)
+                    elif fw.vanished:
+                        raise DeviceVanished(5, "vanished")
             except DeviceVanished:
                 log(f"device {pty.path} vanished at {fw.time:.2f} s (fault plan)")
                 pty.close()
@@ -133,14 +141,17 @@ def serve_pty(
                     while not should_stop():
                         _wait(wakeup_fd, 0.05)
                         if realtime:
-                            fw.advance_to(time.monotonic() - t0)
+                            with guard:
+                                fw.advance_to(time.monotonic() - t0)
                     return
                 end = time.monotonic() + delay
                 while time.monotonic() < end and not should_stop():
                     _wait(wakeup_fd, min(0.05, end - time.monotonic()))
                     if realtime:
-                        fw.advance_to(time.monotonic() - t0)
-                fw.reappear()
+                        with guard:
+                            fw.advance_to(time.monotonic() - t0)
+                with guard:
+                    fw.reappear()
                 pty = _Pty(link_path)
                 log(f"device reappeared at {pty.path}")
                 on_ready(pty.path)
@@ -217,16 +228,32 @@ def spawn_sim_process(
     The path is the first line the process prints.  Stop the process with
     :func:`stop_sim_process` (SIGTERM, then SIGKILL after a grace period).
     """
-    cmd = [sys.executable, "-m", "khepera_rt.cli", "sim", *args]
+    proc, paths = spawn_shared_sim_process(
+        1, *args, timeout=timeout, env=env, new_session=new_session
+    )
+    return proc, paths[0]
+
+
+def spawn_shared_sim_process(
+    robots: int,
+    *args: str,
+    timeout: float = 15.0,
+    env: dict[str, str] | None = None,
+    new_session: bool = False,
+) -> tuple[subprocess.Popen[bytes], list[str]]:
+    """Start ``khepera-rt sim --robots N *args`` (N > 1; N = 1: a plain ``sim``) as a
+    subprocess; return it and the N device paths it prints, robot 1 first."""
+    more = ["--robots", str(robots)] if robots > 1 else []
+    cmd = [sys.executable, "-m", "khepera_rt.cli", "sim", *more, *args]
     proc = subprocess.Popen(
         cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env,
         start_new_session=new_session,  # True: a terminal's Ctrl-C does not reach it
     )
     assert proc.stdout is not None
     deadline = time.monotonic() + timeout
-    line = b""
+    text = b""
     fd = proc.stdout.fileno()
-    while not line.endswith(b"\n"):
+    while text.count(b"\n") < robots:
         left = deadline - time.monotonic()
         if left <= 0 or proc.poll() is not None:
             err = ""
@@ -242,11 +269,12 @@ def spawn_sim_process(
             raise RuntimeError(f"khepera-rt sim {what}" + (f": {err.strip()}" if err else ""))
         ready, _, _ = select.select([fd], [], [], min(left, 0.1))
         if ready:
+            # a byte at a time: nothing past the paths is taken from the pipe
             chunk = os.read(fd, 1)
             if not chunk:
                 continue
-            line += chunk
-    return proc, line.decode().strip()
+            text += chunk
+    return proc, text.decode().split()
 
 
 def stop_sim_process(proc: subprocess.Popen[bytes], grace: float = 5.0) -> int:
