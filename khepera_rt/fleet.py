@@ -7,11 +7,12 @@ Starts, in this order, each as its own process with its output in ``--dir``: the
 folder), so the keys are ``khepera/<id>/...``.  ``fleet.json`` in the folder lists every
 process, its pid and log, and the command that restarts one robot alone.
 
-**The simulator, today: one ``khepera-rt sim`` process per robot**, the one each serve starts
-by itself behind its own pty, so every robot is alone in its own copy of the arena and the
-robots do not see each other.  Several robots in one arena (issue 13 item 1) needs the
-multi-robot simulator engine; :class:`PerRobotSim` is the one seam it replaces (a layout
-that starts one simulator for all and gives each serve its pty).
+**The simulator: by default one ``khepera-rt sim`` process per robot** (:class:`PerRobotSim`),
+the one each serve starts by itself behind its own pty, so every robot is alone in its own
+copy of the arena and the robots do not see each other.  With ``--shared-arena``
+(:class:`SharedArenaSim`) one ``khepera-rt sim --robots N`` holds them all in one arena, where
+each sees the others on its IR sensors and stops at their bodies, and each serve drives its
+own pty of it (``serve --sim-port``).
 
 A robot whose serve dies (kill -9) is reported and the others go on; restart it alone with
 the command the report prints (``... --resume zenoh``: it continues from the checkpoint
@@ -69,9 +70,9 @@ class FleetError(RuntimeError):
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``khepera-rt fleet``."""
     parser.description = (
-        "N simulated robots on one zenoh router, with the services.  Today every robot has "
-        "its own simulator process and is alone in its own copy of the arena (the robots do "
-        "not see each other): one arena for all needs the multi-robot simulator."
+        "N simulated robots on one zenoh router, with the services.  By default every robot "
+        "has its own simulator process and is alone in its own copy of the arena; "
+        "--shared-arena puts them all in one arena, where they see each other."
     )
     parser.add_argument("--robots", type=int, required=True, metavar="N", help="robots (1-999)")
     parser.add_argument(
@@ -114,6 +115,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "once do not starve the ones already ticking",
     )  # fmt: skip
     parser.add_argument("--seed", type=int, metavar="N", help="robot i gets seed N+i")
+    parser.add_argument(
+        "--shared-arena", action="store_true",
+        help="all the robots in one arena, where they see each other and collide (one "
+        "khepera-rt sim --robots N process); default: each robot alone in its own arena",
+    )  # fmt: skip
     parser.add_argument("--config", metavar="FILE", help="every serve's TOML config")
     parser.add_argument(
         "--set", metavar="FIELD=VALUE", action="append", default=[],
@@ -161,6 +167,59 @@ class PerRobotSim:
 
     def stop(self) -> None:
         """Nothing to stop: each serve stops its simulator last."""
+
+
+class SharedArenaSim:
+    """``--shared-arena``: one ``khepera-rt sim --robots N`` process for all the robots, in one
+    arena where they see each other and collide; each serve drives its own pty of it
+    (``serve --sim-port``, linked at ``DIR/ptys/<id>`` so a restarted serve finds it again).
+
+    Started before the serves and stopped after them (their last ``D,0,0`` goes through it);
+    its log is ``DIR/sim.log``.
+    """
+
+    description = "one khepera-rt sim process, every robot in one shared arena"
+
+    def __init__(self, arena: str, seed: int | None, ids: list[str], folder: Path) -> None:
+        self.arena = arena
+        self.seed = 0 if seed is None else seed
+        self.ids = ids
+        self.links = folder / "ptys"
+        self.proc: subprocess.Popen[bytes] | None = None
+        self._log: IO[bytes] | None = None
+
+    def link(self, robot_id: str) -> Path:
+        return self.links / robot_id
+
+    def start(self, ids: list[str], folder: Path) -> None:
+        from khepera_rt.sim.pty import spawn_shared_sim_process
+
+        self.links.mkdir(parents=True, exist_ok=True)
+        self._log = (folder / "sim.log").open("ab")
+        try:
+            self.proc, _paths = spawn_shared_sim_process(
+                len(ids), "--arena", self.arena, "--seed", str(self.seed),
+                "--link", str(self.links / "robot"), "--exit-with-parent",
+                stderr=self._log, new_session=True,
+            )  # fmt: skip
+        except RuntimeError as exc:
+            raise FleetError(f"the shared simulator: {exc} (log: {folder / 'sim.log'})") from None
+        # the simulator links robot k at ptys/robot-k; each serve knows its robot by its id
+        for k, robot_id in enumerate(ids, start=1):
+            link = self.link(robot_id)
+            link.unlink(missing_ok=True)
+            link.symlink_to(self.links / f"robot-{k}")
+
+    def serve_args(self, robot_id: str) -> list[str]:
+        return ["--arena", self.arena, "--sim-port", str(self.link(robot_id))]
+
+    def stop(self) -> None:
+        from khepera_rt.sim.pty import stop_sim_process
+
+        if self.proc is not None:
+            stop_sim_process(self.proc)
+        if self._log is not None:
+            self._log.close()
 
 
 def _die_with_parent() -> None:
@@ -242,7 +301,11 @@ class Fleet:
         self.folder = folder
         self.services = parse_services(args.services)
         self.ids = robot_ids(args.robots)
-        self.sim = PerRobotSim(args.arena)
+        self.sim: PerRobotSim | SharedArenaSim = (
+            SharedArenaSim(args.arena, args.seed, self.ids, folder)
+            if args.shared_arena
+            else PerRobotSim(args.arena)
+        )
         self.client_file = folder / "zenoh-client.json5"
         self.checkpoints = folder / "checkpoints"
         self.router = Proc("router", ["router", "--listen", args.endpoint], folder / "router.log")

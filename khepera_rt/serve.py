@@ -74,6 +74,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="in-process simulator on a virtual clock, as fast as possible",
     )
     parser.add_argument("--port", metavar="DEV", help="serial device of a real robot")
+    parser.add_argument(
+        "--sim-port",
+        metavar="DEV",
+        help="a simulated robot already served there (one of khepera-rt sim --robots N's "
+        "ptys): driven as the simulator serve would start (it resets itself), neither started "
+        "nor stopped by serve",
+    )
     parser.add_argument("--baud", type=int, metavar="BAUD", help="serial line speed")
     parser.add_argument("--seed", type=int, metavar="N", help="seed of every random generator")
     parser.add_argument("--robot-id", metavar="ID", help="robot name in the zenoh keys")
@@ -154,6 +161,8 @@ def check_usage(args: argparse.Namespace, config: Config) -> None:
         raise UsageError("--resume zenoh asks the checkpoint service over zenoh: drop --no-bus")
     if args.sim_arg and (args.fast or config.serial.port):
         raise UsageError("--sim-arg: only for the simulator process (no --port, no --fast)")
+    if args.sim_port and (args.fast or config.serial.port or args.sim_arg):
+        raise UsageError("--sim-port: a simulator already running: no --port, --fast, --sim-arg")
     if args.zenoh_config and not Path(args.zenoh_config).is_file():
         raise UsageError(f"--zenoh-config: no such file {args.zenoh_config}")
     if args.resume and args.resume != "zenoh":
@@ -523,7 +532,7 @@ async def _connect(
         )
         res.client = control.client
         return control
-    port: str | None = config.serial.port
+    port: str | None = config.serial.port or args.sim_port
     if port is None:
         from khepera_rt.sim.pty import spawn_sim_process
 

@@ -249,3 +249,28 @@ def test_a_taken_router_port_is_named_and_no_robot_starts(tmp_path: Path) -> Non
     assert "the router exited (exit status 2) before it was ready" in out.stdout
     assert "Address already in use" in out.stdout and "--endpoint" in out.stdout
     assert not list(tmp_path.glob("khepera-0*.log"))  # no robot was started
+
+
+def test_fleet_in_a_shared_arena_drives_each_robot_through_its_pty_of_one_simulator(
+    tmp_path: Path,
+) -> None:
+    fleet, folder, _, log = start_fleet(
+        tmp_path, "--robots", "2", "--shared-arena", "--services", "none", "--steps", "15",
+        "--seed", "3", "--arena", "open",
+    )  # fmt: skip
+    try:
+        assert fleet.wait(60) == 0, log.read_text()  # every robot's 15 steps done
+    finally:
+        stop(fleet)
+    sim_log = (folder / "sim.log").read_text()
+    assert "serving 2 robots in one arena 'open' seed 3" in sim_log
+    for k, robot_id in enumerate(robot_ids(2), start=1):
+        summary = json.loads((folder / f"{robot_id}.summary.json").read_text())
+        assert summary["steps"] == 15 and summary["motors_stopped"] is True
+        # each serve's last command, its motors' stop, reached its own robot of the one sim
+        assert f"robot {k}: since the last motion command: command=D,0,0" in sim_log, sim_log
+        # and no serve started a simulator of its own
+        assert "serving arena" not in (folder / f"{robot_id}.log").read_text()
+    manifest = json.loads((folder / "fleet.json").read_text())
+    assert manifest["simulator"].startswith("one khepera-rt sim process, every robot")
+    assert "2 of 2 robots' motors stopped and acknowledged" in log.read_text()

@@ -17,7 +17,8 @@ robot does by itself once its host is gone.
 Several robots in one arena: ``khepera-rt sim --robots N`` serves N robots of one shared arena
 (each sees the others on its IR sensors and is stopped by their bodies), each on its own pty:
 it prints the N device paths, one a line, robot 1 first, then serves them all.  Robot k has
-seed ``--seed + k - 1``; the start poses are drawn apart from the start region.
+seed ``--seed + k - 1``; the start poses are drawn apart from the start region.  With
+``--link L`` robot k's pty is also linked at ``L-k``.
 
 Plotting: ``khepera-rt sim --arena aliased --plot out.png [--trajectory run.csv]`` draws the
 arena, the light map, the robot with its sensors and the trajectory, and exits; a bare
@@ -249,8 +250,11 @@ def _serve_shared(arena: Arena, args: argparse.Namespace, faults: FaultPlan) -> 
             print("\n".join(paths), flush=True)
 
     try:
+        links = None if args.link is None else [
+            args.link.with_name(f"{args.link.name}-{k + 1}") for k in range(len(fws))
+        ]
         serve_shared(fws, baud=args.baud, on_ready=on_ready, should_stop=should_stop,
-                     wakeup_fds=[r for r, _ in pipes], log=log)  # fmt: skip
+                     wakeup_fds=[r for r, _ in pipes], log=log, links=links)  # fmt: skip
     finally:
         for k, fw in enumerate(fws):
             log(f"robot {k + 1}: {motion_summary(fw)}")
@@ -277,9 +281,8 @@ def _serving_problem(args: argparse.Namespace) -> str:
         return f"--robots must be >= 1, got {args.robots}"
     if args.robots > 1:
         # one clock for all the robots: lockstep's "D moves time on" has no meaning there;
-        # one link and one trajectory file name one robot
-        for flag, value in (("--lockstep", args.lockstep), ("--link", args.link),
-                            ("--record", args.record)):  # fmt: skip
+        # one trajectory file holds one robot
+        for flag, value in (("--lockstep", args.lockstep), ("--record", args.record)):
             if value is not None:
                 return f"{flag} serves one robot: not with --robots {args.robots}"
     if args.baud is not None and args.baud <= 0:

@@ -42,6 +42,7 @@ import tty
 from collections import deque
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import IO
 
 from khepera_rt.sim.firmware import DeviceVanished, SimulatedFirmware
 
@@ -240,13 +241,15 @@ def spawn_shared_sim_process(
     timeout: float = 15.0,
     env: dict[str, str] | None = None,
     new_session: bool = False,
+    stderr: int | IO[bytes] = subprocess.PIPE,
 ) -> tuple[subprocess.Popen[bytes], list[str]]:
     """Start ``khepera-rt sim --robots N *args`` (N > 1; N = 1: a plain ``sim``) as a
-    subprocess; return it and the N device paths it prints, robot 1 first."""
+    subprocess; return it and the N device paths it prints, robot 1 first.  ``stderr``: where
+    its log goes (default a pipe, read when it fails to start)."""
     more = ["--robots", str(robots)] if robots > 1 else []
     cmd = [sys.executable, "-m", "khepera_rt.cli", "sim", *more, *args]
     proc = subprocess.Popen(
-        cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env,
+        cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=stderr, env=env,
         start_new_session=new_session,  # True: a terminal's Ctrl-C does not reach it
     )
     assert proc.stdout is not None

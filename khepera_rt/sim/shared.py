@@ -17,6 +17,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
@@ -104,8 +105,10 @@ def serve_shared(
     should_stop: Callable[[], bool] = lambda: False,
     wakeup_fds: list[int] | None = None,
     log: Callable[[str], None] = lambda text: None,
+    links: list[Path] | None = None,
 ) -> None:
-    """Serve each firmware on its own pty, one thread each, until ``should_stop()``.
+    """Serve each firmware on its own pty, one thread each, until ``should_stop()``
+    (``links``: a stable symlink for each robot's pty, as ``serve_pty``'s ``link``).
 
     ``on_ready(paths)`` is called once, when every robot's device can be opened, with the
     paths in robot order.  A thread that fails stops them all, and the error is raised here.
@@ -135,7 +138,7 @@ def serve_shared(
         try:
             serve_pty(fws[k], baud=baud, on_ready=ready, should_stop=stopping,
                       wakeup_fd=None if wakeup_fds is None else wakeup_fds[k], log=log,
-                      lock=lock, t0=t0)  # fmt: skip
+                      lock=lock, t0=t0, link=None if links is None else links[k])  # fmt: skip
         except BaseException as exc:  # handed to the caller; the others stop
             failed.append(exc)
 
