@@ -15,9 +15,21 @@ For the same seed and the same commands at the same (10 ms-quantised) times both
 same readings.
 """
 
+from __future__ import annotations
+
+from importlib import import_module
+from typing import TYPE_CHECKING, Any
+
 from khepera_rt.sim.arena import Arena, ArenaError, load_arena, shipped_arenas
-from khepera_rt.sim.firmware import DeviceVanished, FaultPlan, SimulatedFirmware, make_firmware
-from khepera_rt.sim.robot import SimulatedKhepera
+
+if TYPE_CHECKING:
+    from khepera_rt.sim.firmware import (
+        DeviceVanished,
+        FaultPlan,
+        SimulatedFirmware,
+        make_firmware,
+    )
+    from khepera_rt.sim.robot import SimulatedKhepera
 
 __all__ = [
     "Arena",
@@ -30,3 +42,22 @@ __all__ = [
     "make_firmware",
     "shipped_arenas",
 ]
+
+_LAZY = {
+    "DeviceVanished": "khepera_rt.sim.firmware",
+    "FaultPlan": "khepera_rt.sim.firmware",
+    "SimulatedFirmware": "khepera_rt.sim.firmware",
+    "make_firmware": "khepera_rt.sim.firmware",
+    "SimulatedKhepera": "khepera_rt.sim.robot",
+}
+"""Names imported on first use: the robot and its firmware bring the engine and numba (about
+0.2 s), which a process that only loads an arena (serve, the dashboard, a check) never needs."""
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(import_module(module), name)
+    globals()[name] = value
+    return value
