@@ -501,8 +501,8 @@ class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     arena: Annotated[
         str,
         _doc(
-            "Arena: a shipped name ('default', 'aliased', 'open') or a path to a TOML file "
-            "(`khepera-rt sim --list` lists the shipped ones)."
+            "Arena: a shipped name ('default', 'aliased', 'open', 'fleet') or a path to a TOML "
+            "file (`khepera-rt sim --list` lists the shipped ones)."
         ),
     ] = "default"
     noise: Annotated[

@@ -226,7 +226,7 @@ def test_a_router_that_dies_is_started_again_and_the_robots_publish_again(tmp_pa
         assert again != first_router
         fleet.send_signal(signal.SIGINT)
         assert fleet.wait(60) == 0, log.read_text()
-        assert "2 of 2 robots' motors stopped and acknowledged" in log.read_text()
+        assert "4 of 4 robots' motors stopped and acknowledged" in log.read_text()
     finally:
         if session is not None:
             session.close()
@@ -254,17 +254,18 @@ def test_a_taken_router_port_is_named_and_no_robot_starts(tmp_path: Path) -> Non
 def test_fleet_in_a_shared_arena_drives_each_robot_through_its_pty_of_one_simulator(
     tmp_path: Path,
 ) -> None:
+    # four robots (the issue's fleet) in the fleet arena, whose start strip holds them apart
     fleet, folder, _, log = start_fleet(
-        tmp_path, "--robots", "2", "--shared-arena", "--services", "none", "--steps", "15",
-        "--seed", "3", "--arena", "open",
+        tmp_path, "--robots", "4", "--shared-arena", "--services", "none", "--steps", "15",
+        "--seed", "3", "--arena", "fleet",
     )  # fmt: skip
     try:
         assert fleet.wait(60) == 0, log.read_text()  # every robot's 15 steps done
     finally:
         stop(fleet)
     sim_log = (folder / "sim.log").read_text()
-    assert "serving 2 robots in one arena 'open' seed 3" in sim_log
-    for k, robot_id in enumerate(robot_ids(2), start=1):
+    assert "serving 4 robots in one arena 'fleet' seed 3" in sim_log
+    for k, robot_id in enumerate(robot_ids(4), start=1):
         summary = json.loads((folder / f"{robot_id}.summary.json").read_text())
         assert summary["steps"] == 15 and summary["motors_stopped"] is True
         # each serve's last command, its motors' stop, reached its own robot of the one sim
@@ -273,4 +274,4 @@ def test_fleet_in_a_shared_arena_drives_each_robot_through_its_pty_of_one_simula
         assert "serving arena" not in (folder / f"{robot_id}.log").read_text()
     manifest = json.loads((folder / "fleet.json").read_text())
     assert manifest["simulator"].startswith("one khepera-rt sim process, every robot")
-    assert "2 of 2 robots' motors stopped and acknowledged" in log.read_text()
+    assert "4 of 4 robots' motors stopped and acknowledged" in log.read_text()
