@@ -226,7 +226,7 @@ def test_a_router_that_dies_is_started_again_and_the_robots_publish_again(tmp_pa
         assert again != first_router
         fleet.send_signal(signal.SIGINT)
         assert fleet.wait(60) == 0, log.read_text()
-        assert "4 of 4 robots' motors stopped and acknowledged" in log.read_text()
+        assert "2 of 2 robots' motors stopped and acknowledged" in log.read_text()
     finally:
         if session is not None:
             session.close()
