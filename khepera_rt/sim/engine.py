@@ -572,6 +572,28 @@ _BODY_IR_REACH = BODY_RADIUS_MM + _SENSOR_REACH + IR_TABLE_MM[-1]
 """Centre distance beyond which another robot's body gives no IR reading, mm."""
 
 
+@numba.njit(cache=True, inline="always")
+def _circle_hit(fx: float, fy: float, mx: float, my: float, m2: float, r2: float) -> float:
+    """Earliest fraction t of the move (mx, my), ``m2`` its squared length, of a point at
+    (fx, fy) from a circle's centre at which it reaches the circle of squared radius ``r2``.
+
+    0.0 when the point is already inside and moving further in (the move is blocked at
+    once); 2.0 when it misses the circle or moves away from it, so touching bodies may part
+    or slide past.  A wall's end point against the body, and one body against another, are
+    both this case.
+    """
+    c = fx * fx + fy * fy - r2
+    b = fx * mx + fy * my
+    if c <= 0.0:
+        return 0.0 if b < 0.0 else 2.0
+    if b >= 0.0:
+        return 2.0
+    disc = b * b - m2 * c
+    if disc < 0.0:
+        return 2.0
+    return (-b - math.sqrt(disc)) / m2
+
+
 @numba.njit(cache=True)
 def _sweep(
     px: float, py: float, mx: float, my: float, near: np.ndarray, m: int, ax: np.ndarray,
@@ -615,18 +637,9 @@ def _sweep(
                 fx, fy = rx, ry
             else:
                 fx, fy = rx - sux * sl, ry - suy * sl
-            c = fx * fx + fy * fy - r2
-            b = fx * mx + fy * my
-            if c <= 0.0:
-                if b < 0.0:
-                    return 0.0
-                continue
-            if b >= 0.0:
-                continue
-            disc = b * b - m2 * c
-            if disc < 0.0:
-                continue
-            t = (-b - math.sqrt(disc)) / m2
+            t = _circle_hit(fx, fy, mx, my, m2, r2)
+            if t == 0.0:
+                return 0.0
             if t < best:
                 best = t
     return best
@@ -653,18 +666,11 @@ def _sweep_bodies(
             continue
         fx = px - xs[j]
         fy = py - ys[j]
-        c = fx * fx + fy * fy - r2
-        b = fx * mx + fy * my
-        if c <= 0.0:
-            if b < 0.0:
-                return 0.0
-            continue
-        if b >= 0.0 or math.sqrt(fx * fx + fy * fy) > reach + step:
-            continue
-        disc = b * b - m2 * c
-        if disc < 0.0:
-            continue
-        t = (-b - math.sqrt(disc)) / m2
+        if math.sqrt(fx * fx + fy * fy) > reach + step:
+            continue  # out of this move's reach (and so not touching)
+        t = _circle_hit(fx, fy, mx, my, m2, r2)
+        if t == 0.0:
+            return 0.0
         if t < best:
             best = t
     return best
