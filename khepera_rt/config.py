@@ -331,10 +331,16 @@ class RewardConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
         Literal["same_direction", "either"],
         _doc(
             "Reading of the paper's 'keep turning at the same place': a run is consecutive "
-            "turns in one direction ('same_direction': right after left starts a new run) or "
-            "consecutive turns in either direction ('either')."
+            "turns in either direction ('either', the default) or in one direction "
+            "('same_direction': right after left starts a new run).  'either' because a robot "
+            "that turns right and left by turns stays at the same place, and under "
+            "'same_direction' pays nothing for it: in rooms/wall over 20,000 steps PS spent "
+            "4518 ticks a run in runs of 20 or more turns, and one partition run turned back "
+            "and forth within 2 mm for its last 11,000 ticks ('either': 20 ticks a run).  "
+            "Random Search keeps fact (b) under both: +93.8 / +133.6 at 5000 steps in the "
+            "default room (docs/results/README.md, section 8)."
         ),
-    ] = "same_direction"
+    ] = "either"
     goal_light_combine: Annotated[
         Literal["mean", "min"],
         _doc(
@@ -346,13 +352,17 @@ class RewardConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     goal_reached_by: Annotated[
         Literal["any_action", "move"],
         _doc(
-            "Which actions can reach the goal: 'any_action' (the goal reading holds after any "
-            "action, a turn in place too) or 'move' (only after forward or backward: the "
-            "paper's robot 'reaches the goal area', and a turn on the spot reaches no area; "
-            "a turn that brings the reading under the threshold is rewarded by the next move, "
-            "if the reading still holds)."
+            "Which actions can reach the goal: 'move' (the default: only forward or backward; "
+            "the paper's robot 'reaches the goal area', and a turn on the spot reaches no "
+            "area, so a turn that brings the reading under the threshold is rewarded by the "
+            "next move, if the reading still holds) or 'any_action' (the goal reading holding "
+            "after any action, a turn in place too).  Under 'any_action' two thirds of PS's "
+            "goals in the default room were reached by a turn or a reverse, and a goal reached "
+            "by a turn gives that turn +200 in the lamp-ahead state, so the robot learns to "
+            "turn away from the lamp it sees; Random Search's goals are the same under both "
+            "(0.90 a run; docs/results/README.md, section 6)."
         ),
-    ] = "any_action"
+    ] = "move"
 
 
 class SerialConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

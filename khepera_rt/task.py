@@ -11,9 +11,9 @@ are the ones calibrated on the paper's Random Search, ``docs/results/calibration
   (default all 8) combined by ``goal_light_combine`` - ``"min"`` (default: the brightest
   sensor, so the robot is near the lamp whatever its heading) or ``"mean"`` (with sensors 2
   and 3: the robot faces the lamp) - read at or below ``goal_light_max`` (default 100; lower
-  is brighter, about 100 at 100 mm facing a 50 W lamp).  ``goal_reached_by``: ``"any_action"``
-  (default) or ``"move"``: only a forward or backward action reaches the goal (a turn on the
-  spot changes which sensor faces the lamp, not where the robot is).  The episode ends.
+  is brighter, about 100 at 100 mm facing a 50 W lamp).  ``goal_reached_by``: ``"move"``
+  (default): only a forward or backward action reaches the goal (a turn on the spot changes
+  which sensor faces the lamp, not where the robot is), or ``"any_action"``.  The episode ends.
 * **obstacle** (``obstacle_penalty``, -5), "access or crush to the obstacle": a contact is a
   proximity reading at or above ``obstacle_proximity_min`` (default 1000, about 10 mm from
   white paper).  ``obstacle_rule``: ``"onset"`` (default) penalises a contact once, when it
@@ -23,8 +23,9 @@ are the ones calibrated on the paper's Random Search, ``docs/results/calibration
   sensor, backward with a rear one at the contact level).
 * **turning in place** (``turn_penalty``, -4), "keep turning at the same place": the last
   action was a turn that makes the run of turns longer than ``turn_run_length`` (default 8,
-  i.e. 0.8 s at the paper's 0.1 s tick).  ``turn_rule``: ``"same_direction"`` (default) counts
-  turns in one direction, so the other turn starts a new run; ``"either"`` counts both.
+  i.e. 0.8 s at the paper's 0.1 s tick).  ``turn_rule``: ``"either"`` (default) counts
+  turns in both directions, since turning right and left by turns also stays at the same
+  place; ``"same_direction"`` counts turns in one direction, so the other turn starts a new run.
   Every further turn of the run is penalised again; any other action ends the run, and so
   does a tick without an action (``last_action=None``: the first tick, or one after a lost
   tick when the motors were stopped).

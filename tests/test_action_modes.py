@@ -150,16 +150,17 @@ def test_speed_mode_physics_is_unchanged_bit_for_bit() -> None:
 
 
 async def test_the_default_loop_learns_as_before() -> None:
-    # serve --fast and the experiment run this loop; the figures are the code's before
+    # serve --fast and the experiment run this loop; the figures are the code's before (the
+    # default readings since turn_rule "either" and goal_reached_by "move")
     loop, fw = await runtime.build_fast_loop(with_overrides(Config(), {"runtime.seed": 11}))
     await loop.run(3000)
     s = loop.summary()
     assert {k: s[k] for k in ("total_reward", "goals", "collisions", "states",
                               "states_entered", "parted_states", "obstacle_penalties")} == {
-        "total_reward": -10.0, "goals": 0, "collisions": 1199, "states": 174,
-        "states_entered": 43, "parted_states": 12, "obstacle_penalties": 2,
+        "total_reward": 365.0, "goals": 2, "collisions": 877, "states": 167,
+        "states_entered": 45, "parted_states": 5, "obstacle_penalties": 3,
     }  # fmt: skip
-    assert fw.robot.pose == (353.3799902207278, 151.72301431484016, -0.016165970542642457)
+    assert fw.robot.pose == (117.211558367616, 28.000000764438845, -0.8698781034622339)
 
 
 # --------------------------------------------------------------------------- the client

@@ -87,9 +87,10 @@ async def test_null_publisher_builds_nothing_and_gives_the_same_run() -> None:
 
 
 async def test_every_goal_ends_the_episode_and_resets_the_robot() -> None:
-    # every reading is a goal: the loop must reset the robot each tick and never step
+    # every reading after any action is a goal: the loop must reset the robot each tick and
+    # never step
     pub = runtime.ListPublisher()
-    config = cfg(**{"reward.goal_light_max": 512})
+    config = cfg(**{"reward.goal_light_max": 512, "reward.goal_reached_by": "any_action"})
     loop, fw = await runtime.build_fast_loop(config, publisher=pub)
     placed = []
     real_reset = loop.reset_robot
@@ -307,7 +308,8 @@ async def test_an_unhandled_error_stops_the_motors_before_it_propagates() -> Non
 
 
 async def test_a_real_robot_goal_stops_the_motors_and_waits_for_the_operator() -> None:
-    config = cfg(**{"reward.goal_light_max": 512})  # every tick is a goal
+    # every tick is a goal
+    config = cfg(**{"reward.goal_light_max": 512, "reward.goal_reached_by": "any_action"})
     loop, fw = await runtime.build_fast_loop(config)
     loop.clock = runtime.RealClock()  # the operator works in real time
     loop.client.transport.clock = loop.clock.now  # type: ignore[attr-defined]

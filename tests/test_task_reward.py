@@ -62,7 +62,8 @@ def test_obstacle_on_any_proximity_sensor_at_or_above_the_threshold(sensor: int)
 
 
 def test_default_readings_are_the_calibrated_ones() -> None:
-    assert DEFAULT.obstacle_rule == "onset" and DEFAULT.turn_rule == "same_direction"
+    assert DEFAULT.obstacle_rule == "onset" and DEFAULT.turn_rule == "either"
+    assert DEFAULT.goal_reached_by == "move"
     assert DEFAULT.goal_light_combine == "min" and DEFAULT.goal_light_sensors == tuple(range(8))
 
 
@@ -93,14 +94,24 @@ def test_access_or_crush_reading_also_penalises_driving_into_the_contact() -> No
 
 
 def test_same_direction_reading_restarts_the_run_when_the_turn_changes_sense() -> None:
-    det = RewardDetector(DEFAULT)
-    n = DEFAULT.turn_run_length
+    cfg = RewardConfig(turn_rule="same_direction")
+    det = RewardDetector(cfg)
+    n = cfg.turn_run_length
     alternating = [det.assess(readings(), RIGHT if i % 2 else LEFT) for i in range(3 * n)]
     assert not any(o.turning for o in alternating) and det.turn_run == 1
     outs = [det.assess(readings(), LEFT) for _ in range(n + 2)]
     # the alternation ended with a RIGHT: the first LEFT starts a new run
     assert [o.turning for o in outs] == [False] * n + [True] * 2
     assert outs[-1].kind == "turning" and outs[-1].reward == DEFAULT.turn_penalty
+
+
+def test_default_either_reading_penalises_turning_right_and_left_by_turns() -> None:
+    det = RewardDetector(DEFAULT)
+    n = DEFAULT.turn_run_length
+    outs = [det.assess(readings(), RIGHT if i % 2 else LEFT) for i in range(n + 3)]
+    assert [o.turning for o in outs] == [False] * n + [True] * 3
+    assert outs[-1].reward == DEFAULT.turn_penalty and det.turn_run == n + 3
+    assert not det.assess(readings(), FORWARD).turning and det.turn_run == 0
 
 
 def test_min_reading_takes_the_brightest_light_sensor_whatever_the_heading() -> None:
@@ -125,8 +136,9 @@ def test_move_reading_lets_only_forward_or_backward_reach_the_goal() -> None:
     for move in (FORWARD, BACKWARD):
         out = det.assess(bright, move)
         assert out.goal and out.reward == DEFAULT.goal_reward and out.kind == "goal"
-    # the default reading: a turn that brings the lamp into view is a goal
-    assert RewardDetector(DEFAULT).assess(bright, LEFT).goal
+    # the other reading: a turn that brings the lamp into view is a goal
+    assert RewardDetector(RewardConfig(goal_reached_by="any_action")).assess(bright, LEFT).goal
+    assert not RewardDetector(DEFAULT).assess(bright, LEFT).goal
 
 
 def test_old_detector_state_without_the_readings_still_restores() -> None:
@@ -170,7 +182,8 @@ def test_a_tick_without_an_action_breaks_the_turn_run() -> None:
 
 
 def test_rewards_do_not_add_goal_then_obstacle_then_turning() -> None:
-    det = RewardDetector(RewardConfig(turn_run_length=1))
+    # any_action: so that a turn can reach the goal and all three cases hold at once
+    det = RewardDetector(RewardConfig(turn_run_length=1, goal_reached_by="any_action"))
     det.assess(readings(), RIGHT)
     both = det.assess(readings(prox=1023), RIGHT)
     assert both.collision and both.turning

@@ -304,8 +304,11 @@ def test_drive_stops_the_robot_when_its_terminal_is_closed(sim: str) -> None:
 
 def test_drive_stops_the_robot_after_the_link_is_lost(tmp_path: Path) -> None:
     link = tmp_path / "khepera"
+    # The device vanishes on the simulator's clock, which starts when the simulator does, so
+    # `drive` must start and drive forward before then: at 1.5 s it did not on a loaded host
+    # (load average 7 on 2 cores), and the test failed with the link already gone.
     sim, _ = spawn_sim_process(
-        "--seed", "2", "--link", str(link), "--vanish-after", "1.5", "--reappear-after", "0.5"
+        "--seed", "2", "--link", str(link), "--vanish-after", "3", "--reappear-after", "0.5"
     )
     try:
         proc = _drive(str(link))

@@ -1,0 +1,65 @@
+#!/usr/bin/env bash
+# Rerun every experiment folder of docs/results/ that reports the current defaults, with the
+# commands docs/results/README.md lists (seeded: the same code gives the same files, except for
+# the wall-time lines).  The investigation folders made under earlier readings (calibration
+# passes 1-4, diagnosis/, ceiling/probes/) are not rerun here; their commands in
+# docs/results/README.md name those readings.
+#
+#     tests/benchmarks/rerun_results.sh            # everything (about 10 minutes on 2 cores)
+#     tests/benchmarks/rerun_results.sh default    # only the folders whose path contains "default"
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+KR=.venv/bin/khepera-rt
+R=docs/results
+ROOMS=$R/calibration/rooms
+only=${1:-}
+
+run() {  # run OUT ARGS...: one experiment into OUT, replacing what was there
+    local out=$1
+    shift
+    if [[ -n $only && $out != *$only* ]]; then return; fi
+    rm -rf "$out"
+    echo "== $out" >&2
+    $KR experiment --quiet --out "$out" "$@"
+}
+
+run $R/default
+run $R/default_long --steps 20000 --runs 10 --methods profit_sharing,partition
+run $R/aliased --arena aliased
+run $R/open --arena open
+run $R/open_long --arena open --steps 20000 --runs 10 --methods random,profit_sharing
+for room in wall pillars corner; do
+    run $R/rooms/$room --arena $ROOMS/$room.toml
+done
+run $R/rooms/wall_long --arena $ROOMS/wall.toml --steps 20000 --runs 10 \
+    --methods profit_sharing,partition
+run $R/sweep_vigilance --sweep learner.vigilance=1,2,3,4,5 --methods profit_sharing,partition
+for h in 20 35; do
+    run $R/sensitivity/obstacle_height_$h --arena $R/sensitivity/default_h$h.toml
+done
+
+# The learner's options and the reward readings, the default first.
+sweep() {  # sweep NAME FIELD=V1,V2,...
+    run $R/options/$1 --no-plots --sweep "$2" --methods profit_sharing,partition
+}
+sweep learner_novelty_check learner.novelty_check=false,true
+sweep learner_trace learner.trace=replacing,accumulating
+sweep learner_trace_loop_free learner.trace=replacing,loop_free
+sweep learner_trace_cut learner.trace_cut=goal,reward
+sweep learner_decay learner.decay=0.25,0.5,0.9,0.95
+sweep learner_decay_on learner.decay_on=every_step,rule_change
+sweep learner_child_weights learner.child_weights=parent,w0
+sweep reward_obstacle_rule reward.obstacle_rule=onset,tick
+sweep reward_turn_rule reward.turn_rule=either,same_direction
+sweep reward_goal_reached_by reward.goal_reached_by=move,any_action
+run $R/options/backward_speed_8 --no-plots --set actions.backward_speed=8
+run $R/options/goal_front_pair_mean --no-plots --set reward.goal_light_combine=mean \
+    --set "reward.goal_light_sensors=[2,3]"
+run $R/options/open_no_obstacle_penalty --no-plots --arena open --set reward.obstacle_penalty=0
+
+if [[ -z $only || ceiling == *$only* ]]; then
+    echo "== $R/ceiling/ceiling.txt" >&2
+    (cd tests/benchmarks && ../../.venv/bin/python policy_ceiling.py \
+        --arena default,aliased,open,../../$ROOMS/wall.toml,../../$ROOMS/pillars.toml,../../$ROOMS/corner.toml \
+        > ../../$R/ceiling/ceiling.txt)
+fi
