@@ -1,0 +1,206 @@
+"""How good can a memoryless policy over Table 1's states be, found by search rather than by
+hand?  (A diagnosis of the learning issue, next to ``policy_ceiling.py``: it changes nothing
+it measures, and nothing here is a default of the learner or the room.)
+
+``policy_ceiling.py`` bounds any learner that explores as Random Search does until its first
+goal by a hand-written policy's ticks a goal.  A better policy raises that bound, so this
+script looks for the best memoryless stochastic policy it can find: the cross-entropy method
+over the logits of ``p(a | s)`` for the 162 base states, scored by the paper's total reward.
+
+* Each generation draws ``--population`` logit tables from a Gaussian (mean ``mu``, sd
+  ``sigma``), runs each for ``--train-runs`` runs of ``--train-steps`` steps on the batched
+  experiment path (the simulator engine, the reward detector, the resets of the experiment:
+  only the action choice is replaced), all candidates on the same seeds (common random
+  numbers), the seeds new each generation; the best ``--elite`` set the next ``mu`` and
+  ``sigma`` (``sigma`` floored at ``--sigma-min``).
+* At the end the policy ``softmax(mu)`` is run on the experiment's own seeds (seed 0,
+  20 runs x 5000 steps: not used in training), with Random Search on the same seeds, and the
+  bound of ``policy_ceiling.py`` is computed with this policy's ticks a goal: per run
+  ``1 + (steps - T1) / g`` goals, ``T1`` Random's first goal, 0 for a run without one.
+
+    cd tests/benchmarks && ../../.venv/bin/python policy_search.py --arena default
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from _machine import cpu_model
+
+from khepera_rt.config import Config, with_overrides
+from khepera_rt.experiment import batched
+from khepera_rt.experiment.run import ExperimentSpec, make_specs
+
+N_BASE = 162
+N_ACTIONS = 4
+
+
+class _PolicyAgents(batched.BatchedAgents):
+    """The batch's learners, with robot ``i``'s action drawn from ``tables[i]`` (probabilities
+    (162, 4)) when it is given; ``None`` keeps the run's own learner (Random Search here).
+    Also counts each robot's ticks and notes the tick of its first goal."""
+
+    tables: Sequence[np.ndarray | None] = ()
+    seed = 0
+    hold: np.ndarray | None = None
+    """Start weights (162, 4) written into every learner (``policy_ceiling.py``'s hold test)."""
+
+    def __init__(self, configs: Any, rngs: Any, *args: Any) -> None:
+        super().__init__(configs, rngs, *args)
+        n = len(self.agents)
+        if type(self).hold is not None:
+            for agent in self.agents:
+                agent._ps._w[:N_BASE] = type(self).hold
+        self.cum = [None if t is None else np.cumsum(t, axis=1) for t in type(self).tables]
+        assert len(self.cum) == n, "one table (or None) a robot"
+        self.draw = np.random.default_rng(type(self).seed).random
+        self.ticks = [0] * n
+        self.first_goal = [-1] * n
+
+    def step(self, i: int, reward: float) -> int:
+        self.ticks[i] += 1
+        cum = self.cum[i]
+        if cum is None:
+            return super().step(i, reward)
+        row = cum[self._rows[i][0]]
+        return int(np.searchsorted(row, self.draw() * row[-1], side="right"))
+
+    def end_episode(self, i: int, reward: float) -> None:
+        if self.first_goal[i] < 0:
+            self.first_goal[i] = self.ticks[i] + 1
+        self.ticks[i] += 1
+        super().end_episode(i, reward)
+
+
+def run(
+    arena: str,
+    tables: Sequence[np.ndarray | None],
+    runs: int,
+    steps: int,
+    seed: int,
+    sets: dict[str, str],
+    method: str = "random",
+    hold: np.ndarray | None = None,
+) -> tuple[list[Any], list[int]]:
+    """Each table on ``runs`` runs of the experiment's seeds for ``seed`` (a ``None`` table
+    is the run's own learner, ``method``, started from ``hold`` if given); results and
+    first-goal ticks, table-major."""
+    config = with_overrides(Config(), {"sim.arena": arena, **sets})
+    specs = make_specs(ExperimentSpec(runs=runs, steps=steps, seed=seed, config=config,
+                                      methods=(method,)))  # fmt: skip
+    all_specs = [s for _ in tables for s in specs]
+    _PolicyAgents.tables = [t for t in tables for _ in specs]
+    _PolicyAgents.seed = seed
+    _PolicyAgents.hold = hold
+    made: list[_PolicyAgents] = []
+
+    class Recording(_PolicyAgents):
+        def __init__(self, *a: Any) -> None:
+            super().__init__(*a)
+            made.append(self)
+
+    original = batched.BatchedAgents
+    batched.BatchedAgents = Recording  # type: ignore[misc]
+    try:
+        results = batched.run_batch(all_specs)
+    finally:
+        batched.BatchedAgents = original  # type: ignore[misc]
+    return results, made[0].first_goal
+
+
+def softmax(logits: np.ndarray) -> np.ndarray:
+    e = np.exp(logits - logits.max(axis=-1, keepdims=True))
+    return e / e.sum(axis=-1, keepdims=True)
+
+
+def _ci(xs: list[float]) -> str:
+    m = statistics.mean(xs)
+    h = 1.96 * statistics.stdev(xs) / math.sqrt(len(xs)) if len(xs) > 1 else 0.0
+    return f"{m:+.1f} [{m - h:+.1f}, {m + h:+.1f}]"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--arena", default="default")
+    parser.add_argument("--generations", type=int, default=25)
+    parser.add_argument("--population", type=int, default=32)
+    parser.add_argument("--elite", type=int, default=8)
+    parser.add_argument("--train-runs", type=int, default=6)
+    parser.add_argument("--train-steps", type=int, default=2500)
+    parser.add_argument("--sigma0", type=float, default=2.0, help="first sd of the logits")
+    parser.add_argument("--sigma-min", type=float, default=0.3)
+    parser.add_argument("--runs", type=int, default=20, help="final evaluation runs")
+    parser.add_argument("--steps", type=int, default=5000, help="final evaluation steps")
+    parser.add_argument("--seed", type=int, default=12345, help="the search's own stream")
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
+    parser.add_argument("--save", type=str, default=None, help="write mu (162 x 4) as .npy")
+    parser.add_argument("--load", type=str, default=None, help="skip the search: mu from .npy")
+    args = parser.parse_args(argv)
+    sets = dict(s.split("=", 1) for s in args.set)
+    rng = np.random.default_rng(args.seed)
+    mu = np.zeros((N_BASE, N_ACTIONS))
+    sigma = np.full((N_BASE, N_ACTIONS), args.sigma0)
+    t0 = time.perf_counter()
+    print(f"# policy search, {args.arena}, CEM {args.generations} x {args.population} "
+          f"(elite {args.elite}), {args.train_runs} runs x {args.train_steps} steps a "
+          f"candidate; sets {sets or 'none'} ({cpu_model()})")  # fmt: skip
+    print("generation | elite mean total | best total | mean of mu's goals a run | seconds")
+    for g in range(0 if args.load else args.generations):
+        logits = mu + sigma * rng.standard_normal((args.population, N_BASE, N_ACTIONS))
+        tables = [softmax(x) for x in logits]
+        results, _ = run(args.arena, tables, args.train_runs, args.train_steps,
+                         seed=1000 + g, sets=sets)  # fmt: skip
+        k = args.train_runs
+        totals = np.array([statistics.mean(r.total_reward for r in results[c * k:(c + 1) * k])
+                           for c in range(args.population)])  # fmt: skip
+        goals = np.array([statistics.mean(r.goals for r in results[c * k:(c + 1) * k])
+                          for c in range(args.population)])  # fmt: skip
+        elite = np.argsort(totals)[-args.elite:]
+        mu = logits[elite].mean(axis=0)
+        sigma = np.maximum(logits[elite].std(axis=0), args.sigma_min)
+        print(f"{g} | {totals[elite].mean():+.1f} | {totals.max():+.1f} | "
+              f"{goals[elite].mean():.2f} | {time.perf_counter() - t0:.0f}", flush=True)
+    if args.load:
+        mu = np.load(args.load)
+    if args.save:
+        np.save(args.save, mu)
+    best = softmax(mu)
+    res, _ = run(args.arena, [best], args.runs, args.steps, seed=0, sets=sets)
+    rnd, first = run(args.arena, [None], args.runs, args.steps, seed=0, sets=sets)
+    goals = [r.goals for r in res]
+    ticks_a_goal = args.steps / max(statistics.mean(goals), 1e-9)
+    bound = [0.0 if t < 0 else 1 + (args.steps - t) / ticks_a_goal for t in first]
+    print(f"\nsearched policy softmax(mu) on the experiment's seeds (seed 0, {args.runs} x "
+          f"{args.steps}): total {_ci([r.total_reward for r in res])} "
+          f"({statistics.mean(goals):.2f} goals a run, {ticks_a_goal:.0f} ticks a goal)")
+    print(f"Random Search on the same seeds: total {_ci([r.total_reward for r in rnd])} "
+          f"({statistics.mean(r.goals for r in rnd):.2f} goals), first goal median "
+          f"{statistics.median([t if t >= 0 else args.steps + 1 for t in first])}")
+    print(f"bound (Random until its first goal, then the searched policy): "
+          f"{statistics.mean(bound):.2f} goals, {200 * statistics.mean(bound):+.0f}")
+    config = with_overrides(Config(), sets)
+    tau, w0 = config.learner.tau, config.learner.w0
+    p = np.maximum(best, 0.01)
+    for method in ("profit_sharing", "partition"):
+        held, _ = run(args.arena, [None], args.runs, args.steps, seed=0, sets=sets,
+                      method=method, hold=w0 + tau * np.log(p / p.max(axis=1, keepdims=True)))
+        print(f"{method} started from the searched policy (w = w0 + tau ln(p / max p), p "
+              f"floored at 0.01), learning on: total {_ci([r.total_reward for r in held])} "
+              f"({statistics.mean(r.goals for r in held):.2f} goals)")
+    visited = np.argsort(-np.abs(mu).sum(axis=1))[:12]
+    print("\nmu's policy in its 12 most decided states (state: p forward, backward, right, left)")
+    for s in visited:
+        p = best[s]
+        print(f"  {s}: " + " ".join(f"{x:.2f}" for x in p))
+    print(f"\n{time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
