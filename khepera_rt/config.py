@@ -520,6 +520,36 @@ class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     ] = 2
 
 
+class ShareConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Learning together: robots on one bus share their goal credit (issue 13, item 4)."""
+
+    enabled: Annotated[
+        bool,
+        _doc(
+            "Share what this robot learns with the other robots on the bus, and merge what "
+            "they share: at each goal it publishes on khepera/<id>/share/credit the weight "
+            "increments its goal credit gave its base-state rules (Table 1's 162 states; "
+            "parted states are its own), and it adds each other robot's increments, after "
+            "checking them, times 'fraction' into its own weights.  Off by default: a robot "
+            "learns alone, as in the paper."
+        ),
+    ] = False
+    fraction: Annotated[
+        float,
+        _doc(
+            "How much of another robot's goal credit is added into this robot's weights "
+            "(dimensionless, 0 < fraction <= 1).  1 (default) counts a peer's goal episode as "
+            "one of this robot's own: the same body, sensors, Table 1 states, actions and "
+            "task, so a rule credited on the peer's route is credited as Profit Sharing would "
+            "credit it had this robot lived that episode; a smaller value trusts a peer less "
+            "than itself.  Chosen by that argument, not tuned on the measured score "
+            "(docs/results/sharing).",
+            gt=0,
+            le=1,
+        ),
+    ] = 1.0
+
+
 class Config(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Everything a run of khepera-rt is configured by."""
 
@@ -530,6 +560,7 @@ class Config(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tr
     runtime: RuntimeConfig = RuntimeConfig()
     bus: BusConfig = BusConfig()
     sim: SimConfig = SimConfig()
+    share: ShareConfig = ShareConfig()
 
 
 class ConfigError(ValueError):

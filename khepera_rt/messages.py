@@ -24,6 +24,8 @@ key                                        message                   when
                                                                      ticks (simulator only)
 ``khepera/<id>/sim/arena``                 :class:`SimArena`         at start; a ``get``
                                                                      returns it (simulator)
+``khepera/<id>/share/credit``              :class:`ShareCredit`      at each goal, with
+                                                                     ``share.enabled`` only
 =========================================  ========================  ====================
 """
 
@@ -34,7 +36,7 @@ from typing import Literal, TypeVar
 
 import msgspec
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 """Version of every message below; bumped on any change to any of them."""
 
 KEY_PREFIX = "khepera"
@@ -139,6 +141,9 @@ class Event(msgspec.Struct, frozen=True, kw_only=True, tag="event"):
         "overrun",
         "motors_stopped",
         "resumed",
+        # schema version 4: learning together (``[share]``)
+        "share_merged",
+        "share_refused",
     ]
     detail: str = ""
     """Human-readable specifics (the fault, the parted state, the resume source)."""
@@ -270,6 +275,41 @@ class SimArena(msgspec.Struct, frozen=True, kw_only=True, tag="sim_arena"):
     body_radius_mm: float = 28.0
 
 
+class ShareCredit(msgspec.Struct, frozen=True, kw_only=True, tag="share_credit"):
+    """What one goal's credit gave the sender's base-state rules (schema version 4).
+
+    At a goal, On-line Profit Sharing adds ``goal_reward * e(s, a)`` to every rule on the
+    trace.  This message carries that increment for the rules of Table 1's base states that
+    got one, so that the other robots of a fleet can add it (scaled by their
+    ``share.fraction``) into their own weights (``khepera_rt.learn.sharing``).  Parted states
+    are the sender's own (its transition table and ART patterns made them) and are not sent.
+    A receiver trusts nothing in it: see ``khepera_rt.learn.sharing.check_share``.
+    """
+
+    schema_version: int = SCHEMA_VERSION
+    robot_id: str
+    step: int
+    """The sender's tick of the goal."""
+    time: float
+    goal: int
+    """The sender's goal count including this one (1, 2, ...): increases message by message,
+    so a replay or a duplicate is told apart."""
+    run_id: str = ""
+    """The sender's run id (:class:`WeightsSnapshot`'s): goals count per run."""
+    encoding: str
+    """Digest of the sender's state encoding (Table 1's groups and interval edges): a rule
+    means the same on two robots only if they encode states alike."""
+    n_base_states: int
+    """Base states of the encoding (162 for Table 1)."""
+    n_actions: int
+    """Actions (4: forward, backward, turn right, turn left)."""
+    states: list[int]
+    """The base states whose rules got credit, each once."""
+    increments: list[list[float]]
+    """Weight increment of each of those states' rules, one row of ``n_actions`` per state,
+    weight units (the goal reward times the trace)."""
+
+
 MESSAGES: dict[str, type[msgspec.Struct]] = {
     "sensors": SensorSnapshot,
     "state": StateSnapshot,
@@ -277,10 +317,13 @@ MESSAGES: dict[str, type[msgspec.Struct]] = {
     "event": Event,
     "sim_pose": SimPose,
     "sim_arena": SimArena,
+    "share_credit": ShareCredit,
 }
 """Every published message by its tag; ``schemas/<tag>.json`` is generated from each."""
 
-AnyMessage = SensorSnapshot | StateSnapshot | WeightsSnapshot | Event | SimPose | SimArena
+AnyMessage = (
+    SensorSnapshot | StateSnapshot | WeightsSnapshot | Event | SimPose | SimArena | ShareCredit
+)
 
 TOPIC_OF: dict[type[msgspec.Struct], str] = {
     SensorSnapshot: "sensors",
@@ -289,6 +332,7 @@ TOPIC_OF: dict[type[msgspec.Struct], str] = {
     WeightsSnapshot: "weights",
     SimPose: "sim/pose",
     SimArena: "sim/arena",
+    ShareCredit: "share/credit",
 }
 """The topic each message is published on: ``khepera/<robot_id>/<topic>`` (see :func:`key`)."""
 

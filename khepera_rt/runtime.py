@@ -348,6 +348,12 @@ class ControlLoop:
         self.after_action: Callable[[int, float], Awaitable[None]] | None = None
         """Awaited with (step, tick time) after a tick's action was sent and published, before
         the next tick (serve's true-pose poll of the simulator, every few ticks)."""
+        self.before_tick: Callable[[], None] | None = None
+        """Called at the start of every tick, before the readings (serve merges the other
+        robots' shares here, so the learner never changes mid-step)."""
+        self.after_goal: Callable[[], None] | None = None
+        """Called on a goal tick once the learner has ended the episode (serve publishes the
+        goal's credit to the other robots here: ``share.enabled``)."""
         # counters
         self.steps = 0
         self.total_reward = 0.0
@@ -460,6 +466,8 @@ class ControlLoop:
                 if late > self._lateness_max:
                     self._lateness_max = late
                 self._deadline = deadline
+                if self.before_tick is not None:
+                    self.before_tick()
                 reanchor = await self._tick(now, late)
                 self.steps += 1
                 self.episode_steps += 1
@@ -569,6 +577,8 @@ class ControlLoop:
         self.last_episode_steps = self.episode_steps + 1
         self.episode_steps = -1
         self.agent.end_episode(reward)
+        if self.after_goal is not None:
+            self.after_goal()
         self.detector.reset()
         self.last_action = None
         if self.publisher.enabled:

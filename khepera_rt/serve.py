@@ -157,6 +157,8 @@ def check_usage(args: argparse.Namespace, config: Config) -> None:
         raise UsageError(f"--checkpoint-every: must be at least 1, got {args.checkpoint_every}")
     if args.fast and config.serial.port:
         raise UsageError("--fast runs the in-process simulator: it cannot drive --port")
+    if config.share.enabled and args.no_bus:
+        raise UsageError("share.enabled: robots share what they learn over zenoh: drop --no-bus")
     if args.resume == "zenoh" and args.no_bus:
         raise UsageError("--resume zenoh asks the checkpoint service over zenoh: drop --no-bus")
     if args.sim_arg and (args.fast or config.serial.port):
@@ -356,6 +358,11 @@ async def serve(config: Config, args: argparse.Namespace, stoppers: list[Any] | 
                 )
         if res.publisher is not None and not config.serial.port:
             _publish_sim_geometry(config, control, res)
+        sharing = (
+            _Sharing(config, control, res.session)
+            if config.share.enabled and res.session is not None
+            else None
+        )
         if not args.fast:
             realtime, how = scheduling()
             if realtime:
@@ -413,6 +420,8 @@ async def serve(config: Config, args: argparse.Namespace, stoppers: list[Any] | 
             link_health=_health(res.client),
             checkpoints_written=checkpoints.written,
         )
+        if sharing is not None:
+            summary.update(shares=sharing.counts())
         if args.summary:
             Path(args.summary).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
         with contextlib.suppress(OSError):  # stdout may be gone; the summary file is written
@@ -697,6 +706,66 @@ class _PosePoller:
             )
         )  # fmt: skip
         self.published += 1
+
+
+class _Sharing:
+    """Learning together (``[share]``, :mod:`khepera_rt.learn.sharing`): at each goal the
+    goal's credit goes to ``khepera/<id>/share/credit``; the other robots' shares, checked on
+    zenoh's thread as they arrive, are merged at the start of the next tick.  Each merge and
+    each refusal is an event (``share_merged``, ``share_refused``) and a log line; refusals
+    after the first :data:`REFUSALS_LOGGED` are logged every 100th only (a flood must not
+    flood the log), and counted in the summary."""
+
+    REFUSALS_LOGGED = 20
+
+    def __init__(self, config: Config, control: Any, session: Any) -> None:
+        import zenoh
+
+        from khepera_rt.learn import sharing
+
+        self._sharing = sharing
+        self.control = control
+        self.robot_id = config.bus.robot_id
+        self.inbox = sharing.ShareInbox(
+            sharing.Receiver.of(control.agent, config, self.robot_id), config.share.fraction
+        )
+        self.sent = 0
+
+        def on_sample(sample: Any) -> None:
+            self.inbox.offer(str(sample.key_expr), sample.payload.to_bytes())
+
+        # REMOTE: this robot's own shares are not delivered back to it
+        self._subscriber = session.declare_subscriber(
+            sharing.SUBSCRIBE_KEY, on_sample, allowed_origin=zenoh.Locality.REMOTE
+        )
+        control.before_tick = self.merge
+        control.after_goal = self.publish_goal
+
+    def publish_goal(self) -> None:
+        c = self.control
+        msg = self._sharing.share_of(
+            c.agent, self.robot_id, step=c.steps, time=c.clock.now(), goal=c.goals,
+            run_id=c.run_id,
+        )  # fmt: skip
+        if msg is not None:
+            c.publisher.publish(msg)
+            self.sent += 1
+
+    def merge(self) -> None:
+        for item in self.inbox.drain(self.control.agent):
+            if isinstance(item, self._sharing.Merged):
+                detail = f"from {item.robot_id} goal {item.goal}: {item.rules} rules"
+                log.info("share merged %s", detail)
+                self.control.publish_event("share_merged", detail)
+                continue
+            n = self.inbox.refused
+            if n <= self.REFUSALS_LOGGED or n % 100 == 0:
+                more = f" ({n} refused so far)" if n > self.REFUSALS_LOGGED else ""
+                log.warning("share refused on %s: %s%s", item.key[:100], item.reason, more)
+                self.control.publish_event("share_refused", f"{item.key[:100]}: {item.reason}")
+
+    def counts(self) -> dict[str, int]:
+        return {"sent": self.sent, **self.inbox.counts()}
 
 
 def _drain_output(proc: subprocess.Popen[bytes]) -> None:

@@ -38,7 +38,7 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import msgspec
 import numpy as np
@@ -47,11 +47,14 @@ from khepera_rt.client import action_speeds, reading_check
 from khepera_rt.config import Config
 from khepera_rt.experiment import run as run_mod
 from khepera_rt.experiment.run import RunResult, RunSpec, RunStopped
+from khepera_rt.learn.agent import Agent
 from khepera_rt.learn.batched import BatchedAgents
 from khepera_rt.runtime import seeds
-from khepera_rt.sim.arena import load_arena
+from khepera_rt.sim.arena import BODY_RADIUS_MM, load_arena
 from khepera_rt.sim.engine import SUBSTEP_S, Engine, warm_up
+from khepera_rt.sim.firmware import _START_DRAWS as START_DRAWS
 from khepera_rt.sim.firmware import start_stream
+from khepera_rt.sim.shared import draw_apart, start_generator
 from khepera_rt.task import RewardDetector
 
 STOP_CHECK_EVERY = 64
@@ -173,11 +176,37 @@ class _Readings:
         self.light = light
 
 
-def run_batch(specs: Sequence[RunSpec], stop: Any = None) -> list[RunResult]:
+class LockstepHooks(Protocol):
+    """What a caller of :func:`run_batch` may do between the robots' steps (the sharing
+    measurement, ``tests/benchmarks/bench_sharing.py``: a goal's credit to the others)."""
+
+    def start(self, agents: Sequence[Agent]) -> None:
+        """The batch's learners, robot by robot, before the first tick."""
+
+    def before_tick(self, k: int) -> None:
+        """Tick ``k`` (0-based) is about to be run: no robot has stepped yet."""
+
+    def after_goal(self, robot: int, k: int) -> None:
+        """Robot ``robot`` reached the goal on tick ``k``; its learner ended the episode
+        (before the robot is put back at a start)."""
+
+
+def run_batch(
+    specs: Sequence[RunSpec],
+    stop: Any = None,
+    *,
+    shared: bool = False,
+    hooks: LockstepHooks | None = None,
+) -> list[RunResult]:
     """Run ``specs`` (equal :func:`batch_key`, all supported) in lockstep; results in order.
 
     ``stop`` (an object with ``is_set()``) is looked at every few ticks: once set, the batch
     gives up with :class:`RunStopped`.
+
+    ``shared``: the robots are in ONE arena (``Engine(shared=True)``: they see and stop each
+    other), started at poses drawn apart as ``khepera-rt sim --robots N`` draws them (with the
+    first robot's simulator seed), and put back after a goal at a start clear of the others,
+    as the shared simulator's ``@RESET`` does.  ``hooks``: see :class:`LockstepHooks`.
     """
     t0 = time.perf_counter()
     if len({batch_key(s) for s in specs}) != 1:
@@ -191,15 +220,25 @@ def run_batch(specs: Sequence[RunSpec], stop: Any = None) -> list[RunResult]:
         sim_seed, learner_rng, _ = seeds(c.runtime.seed)
         sim_seeds.append(sim_seed)
         learner_rngs.append(learner_rng)
-    engine = Engine(arena, sim_seeds, noise=first.sim.noise)
+    engine = Engine(arena, sim_seeds, noise=first.sim.noise, shared=shared)
     agents = BatchedAgents([c.learner for c in configs], learner_rngs)
     runs = [
         _Run(s, RewardDetector(c.reward), action_speeds(c.actions), start_stream(seed))
         for s, c, seed in zip(specs, configs, sim_seeds, strict=True)
     ]
     n = len(runs)
-    for i, run in enumerate(runs):
-        _reset(engine, run, i)
+    if shared:
+        # each robot's start at birth is drawn from its start stream (as the firmware's),
+        # then the N poses drawn apart for all of them take its place (shared_firmwares)
+        for run in runs:
+            engine.arena.draw_start(run.start)
+        for i, pose in enumerate(draw_apart(arena, n, start_generator(sim_seeds[0]))):
+            engine.place(i, *pose)
+    else:
+        for i, run in enumerate(runs):
+            _reset(engine, run, i)
+    if hooks is not None:
+        hooks.start(agents.agents)
     checks = [reading_check(c.serial) for c in configs]
     light_keep = np.array([1.0 - ch.light_fall if ch else 0.0 for ch in checks])
     prox_keep = np.array([1.0 - ch.proximity_fall if ch else 0.0 for ch in checks])
@@ -240,6 +279,8 @@ def run_batch(specs: Sequence[RunSpec], stop: Any = None) -> list[RunResult]:
             has_last = ~lost
         rows = sample.tolist()
         agents.encode(sample)
+        if hooks is not None:
+            hooks.before_tick(k)
         movers: list[int] = []
         left: list[int] = []
         right: list[int] = []
@@ -268,9 +309,14 @@ def run_batch(specs: Sequence[RunSpec], stop: Any = None) -> list[RunResult]:
             if outcome.goal:
                 run.goals += 1
                 agents.end_episode(i, reward)
+                if hooks is not None:
+                    hooks.after_goal(i, k)
                 run.detector.reset()
                 run.last_action = None
-                _reset(engine, run, i)
+                if shared:
+                    _reset_shared(engine, run, i)
+                else:
+                    _reset(engine, run, i)
                 # the robot is elsewhere now: its next reading is checked against nothing
                 has_last[i] = False
                 episode_starts[i].append(k)
@@ -323,6 +369,20 @@ def _reset(engine: Engine, run: _Run, i: int) -> None:
     x, y, theta = engine.arena.draw_start(run.start)
     engine.set_speeds(0, 0, np.array([i]))
     engine.place(i, x, y, theta)
+
+
+def _reset_shared(engine: Engine, run: _Run, i: int) -> None:
+    """``@RESET`` in a shared arena (``SimulatedFirmware.reset_episode``): a start drawn
+    again until no other robot's body is there (at most 200 draws; else the robot stays
+    where it is, stopped), wheels stopped."""
+    engine.set_speeds(0, 0, np.array([i]))
+    for _ in range(START_DRAWS):
+        x, y, theta = engine.arena.draw_start(run.start)
+        gap = np.hypot(engine.x - x, engine.y - y)
+        gap[i] = np.inf
+        if gap.min() >= 2 * BODY_RADIUS_MM:
+            engine.place(i, x, y, theta)
+            return
 
 
 def _last_episode(

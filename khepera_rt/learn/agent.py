@@ -110,6 +110,7 @@ class Agent:
         self._cur_base = -1
         self._cur_state = -1
         self._cur_y: tuple[int, ...] = ()
+        self._goal_credit: npt.NDArray[np.float64] | None = None
 
     # --- the per-step interface -------------------------------------------------------------
     def step(self, proximity: Sequence[int], light: Sequence[int], reward: float) -> Decision:
@@ -170,7 +171,11 @@ class Agent:
         state/action are cleared (the robot is put back at the start: no transition from the
         goal to the start).
         """
+        self._goal_credit = None
         if self._learns and reward:
+            # what this goal gives the base states' rules, kept for sharing (a copy, made
+            # before the trace is cleared)
+            self._goal_credit = self._ps.credit_increments(reward, self._part.n_base_states)
             self._ps.credit(reward)
         if self.config.reset_trace_on_goal or self._cut_at_reward:
             self._ps.reset_trace()
@@ -198,6 +203,24 @@ class Agent:
         self._cur_y = ()
         self._history.clear()
         self._history_vec = None
+
+    # --- learning together (khepera_rt.learn.sharing) ---------------------------------------
+    @property
+    def last_goal_credit(self) -> npt.NDArray[np.float64] | None:
+        """What the last :meth:`end_episode` credit added to each base state's rules, shape
+        (n_base_states, 4), weight units; None before a goal, or for Random Search."""
+        return self._goal_credit
+
+    def add_base_weights(self, states: Sequence[int], increments: npt.NDArray[np.float64]) -> None:
+        """Add ``increments`` (one row of 4 a state) into the weights of the base ``states``
+        (distinct, each < n_base_states): another robot's credit, checked by the caller
+        (:func:`khepera_rt.learn.sharing.merge_share`).  The trace, the partition and the rng
+        are untouched, so a snapshot taken after it restores as any other."""
+        n = self._part.n_base_states
+        if any(not 0 <= s < n for s in states):
+            raise ValueError(f"add_base_weights: a state outside the base states 0..{n - 1}")
+        inc = np.asarray(increments, dtype=np.float64).reshape(len(states), len(ACTIONS))
+        self._ps.add_weights(states, inc)
 
     # --- what a monitor needs ---------------------------------------------------------------
     @property

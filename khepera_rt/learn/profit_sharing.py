@@ -239,6 +239,15 @@ class OnlineProfitSharing:
             n = self._n
             self._w[:n] += (reward * self._scale) * self._e[:n]
 
+    def credit_increments(self, reward: float, rows: int) -> npt.NDArray[np.float64]:
+        """What :meth:`credit` of ``reward`` adds to the first ``rows`` states' rules (a new
+        array, the same floats as the update: ``(reward * g) * E``)."""
+        return (reward * self._scale) * self._e[: min(rows, self._n)]
+
+    def add_weights(self, states: Sequence[int], increments: npt.NDArray[np.float64]) -> None:
+        """``w[states] += increments`` (one row of ``n_actions`` a state, states distinct)."""
+        self._w[np.asarray(states, dtype=np.intp)] += increments
+
     def reset_trace(self) -> None:
         self._e[: self._n] = 0.0
         self._scale = 1.0
