@@ -56,7 +56,7 @@ def a_goal(agent: Agent) -> ShareCredit:
 def test_sharing_is_off_by_default_and_its_fraction_is_checked() -> None:
     assert CONFIG.share.enabled is False and CONFIG.share.fraction == 1.0
     for bad in (0, 1.5, math.nan, -0.1):
-        with pytest.raises(ConfigError, match="share.fraction"):
+        with pytest.raises(ConfigError, match=r"share\.fraction"):
             from_mapping({"share": {"fraction": bad}})
     assert from_mapping({"share": {"enabled": True, "fraction": 0.25}}).share.fraction == 0.25
 
@@ -115,7 +115,7 @@ def test_every_malformed_or_forged_share_is_refused_with_its_reason() -> None:
         (edit(schema_version=3), KEY_A, "schema version 3"),
         (edit(goal=0), KEY_A, "goal 0"),
         (edit(states=[], increments=[]), KEY_A, "0 states"),
-        (edit(states=msg.states + [0]), KEY_A, "rows of increments for"),
+        (edit(states=[*msg.states, 0]), KEY_A, "rows of increments for"),
         (edit(states=[5, 5], increments=[row, row]), KEY_A, "a state listed twice"),
         (edit(states=[162], increments=[row]), KEY_A, "outside the base states 0..161"),
         (edit(states=[1], increments=[row[:3]]), KEY_A, "without exactly 4 numbers"),
@@ -197,8 +197,10 @@ class _Sharing:
 
     def start(self, agents):  # type: ignore[no-untyped-def]
         self.agents = agents
-        self.inboxes = [ShareInbox(Receiver.of(a, CONFIG, r), 1.0) for a, r in zip(agents,
-                                                                                    self.ids)]  # fmt: skip
+        self.inboxes = [
+            ShareInbox(Receiver.of(a, CONFIG, r), 1.0)
+            for a, r in zip(agents, self.ids, strict=True)
+        ]
 
     def before_tick(self, k: int) -> None:
         for inbox, agent in zip(self.inboxes, self.agents, strict=True):
@@ -237,3 +239,20 @@ def test_two_robots_in_one_arena_share_their_goals_in_lockstep() -> None:
     assert sum(r.goals for r in results) == len(hooks.seen) >= 10
     assert {robot for robot, _, _ in hooks.seen} == {0, 1}  # each shared, each merged
     assert all(inbox.merged >= 1 for inbox in hooks.inboxes)
+
+
+def test_a_replay_never_republishes_shares(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from khepera_rt.records import JsonlRecordWriter
+    from services import replay
+
+    msg = a_goal(learned_agent())
+    path = tmp_path / "rec.jsonl"
+    writer = JsonlRecordWriter(path)
+    writer.write_message("khepera/a/events", messages.Event(robot_id="a", step=1, time=0.0,
+                                                            kind="goal"))  # fmt: skip
+    writer.write_message(KEY_A, msg)
+    writer.close()
+    found = replay.validate(path)
+    assert found.shares == 1 and found.messages == 1 and found.bad == 0
+    assert list(found.keys) == ["khepera/a/events"]
+    assert [type(m) for _, m in replay._messages(path, None)] == [messages.Event]

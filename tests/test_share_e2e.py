@@ -98,8 +98,8 @@ def test_two_serves_share_their_goals_and_refuse_forgeries(tmp_path: Path) -> No
         for n, (key, field, value, said) in enumerate(FORGED, 1):
             forged = honest if field is None else msgspec.structs.replace(honest, **{field: value})
             session.put(key, messages.encode(forged))
-            wait_until(lambda: len(re.findall("share refused on", b_log.read_text())) >= n, 10,
-                       f"B's refusal of forgery {n}", b)  # fmt: skip
+            wait_until(lambda n=n: len(re.findall("share refused on", b_log.read_text())) >= n,
+                       10, f"B's refusal of forgery {n}", b)  # fmt: skip
             line = re.findall(r".*share refused on.*", b_log.read_text())[n - 1]
             assert "WARNING" in line and key in line and said in line, line
         session.put("khepera/ka/share/credit", b"\x00not msgpack")

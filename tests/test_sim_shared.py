@@ -114,3 +114,24 @@ def test_touching_robots_still_turn_and_back_away() -> None:
     engine.advance_to_step(40)
     assert engine.x[0] < CENTRE[0] - CONTACT / 2 - 10.0
     assert not engine.blocked[0]
+
+
+def test_a_robot_reset_when_the_start_is_full_is_put_down_clear_never_left_in_the_goal() -> None:
+    from khepera_rt.sim.arena import load_arena
+    from khepera_rt.sim.shared import shared_firmwares
+
+    arena = load_arena("fleet")
+    fws = shared_firmwares(arena, 4, seed=7, noise=False)
+    engine = fws[0].robot.engine
+    # three robots stand across the start strip; the fourth is in the goal area
+    for k, (x, y) in enumerate([(60.0, 70.0), (105.0, 70.0), (150.0, 70.0)]):
+        engine.place(k, x, y, 0.0)
+    gx, gy = arena.goal_center
+    engine.place(3, gx - 60.0, gy - 60.0, 0.0)
+    assert arena.in_goal(engine.x[3], engine.y[3])
+    for _ in range(20):
+        fws[3].reset_episode()
+        x, y = engine.x[3], engine.y[3]
+        assert not arena.in_goal(x, y) and arena.where_blocked(x, y) is None
+        assert min(math.hypot(x - engine.x[k], y - engine.y[k]) for k in range(3)) >= CONTACT
+        engine.place(3, gx - 60.0, gy - 60.0, 0.0)

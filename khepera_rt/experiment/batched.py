@@ -372,17 +372,19 @@ def _reset(engine: Engine, run: _Run, i: int) -> None:
 
 
 def _reset_shared(engine: Engine, run: _Run, i: int) -> None:
-    """``@RESET`` in a shared arena (``SimulatedFirmware.reset_episode``): a start drawn
-    again until no other robot's body is there (at most 200 draws; else the robot stays
-    where it is, stopped), wheels stopped."""
+    """``@RESET`` in a shared arena, as ``SimulatedFirmware.reset_episode`` does it: a start
+    clear of the other robots (:meth:`~khepera_rt.sim.arena.Arena.draw_start_clear`), wheels
+    stopped."""
     engine.set_speeds(0, 0, np.array([i]))
-    for _ in range(START_DRAWS):
-        x, y, theta = engine.arena.draw_start(run.start)
+
+    def taken(x: float, y: float) -> bool:
         gap = np.hypot(engine.x - x, engine.y - y)
         gap[i] = np.inf
-        if gap.min() >= 2 * BODY_RADIUS_MM:
-            engine.place(i, x, y, theta)
-            return
+        return bool(gap.min() < 2 * BODY_RADIUS_MM)
+
+    pose = engine.arena.draw_start_clear(run.start, taken, START_DRAWS)
+    if pose is not None:
+        engine.place(i, *pose)
 
 
 def _last_episode(

@@ -60,6 +60,7 @@ from __future__ import annotations
 import itertools
 import math
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -233,6 +234,42 @@ class Arena:
 
     def in_goal(self, x: float, y: float) -> bool:
         return math.hypot(x - self.goal_center[0], y - self.goal_center[1]) <= self.goal_radius
+
+    def draw_start_clear(
+        self,
+        rng: np.random.Generator,
+        taken: Callable[[float, float], bool],
+        draws: int = 200,
+    ) -> tuple[float, float, float] | None:
+        """A start pose after a goal in a shared arena: from :meth:`draw_start` until
+        ``taken(x, y)`` (another robot's body there) is False, at most ``draws`` times.
+
+        When the start region stays full (the other robots stand in or around it), a pose
+        anywhere in the boundary's box, clear of the walls and of the others and at least two
+        goal radii from the goal's centre, as a hand puts a robot down beside the crowd (at
+        most ``5 * draws`` draws).  Never the pose the robot had: left in the goal area, it
+        would score a goal on every tick until the start frees up (seen in the sharing
+        measurement before this fallback: 249 goals in 5000 steps).  None only when the arena
+        holds no free pose for it at all."""
+        for _ in range(draws):
+            x, y, theta = self.draw_start(rng)
+            if not taken(x, y):
+                return x, y, theta
+        xs = [p[0] for p in self.boundary.points]
+        ys = [p[1] for p in self.boundary.points]
+        far = 2.0 * self.goal_radius
+        for _ in range(5 * draws):
+            x = float(rng.uniform(min(xs), max(xs)))
+            y = float(rng.uniform(min(ys), max(ys)))
+            theta = float(rng.uniform(-math.pi, math.pi))
+            gx, gy = self.goal_center
+            if (
+                math.hypot(x - gx, y - gy) >= far
+                and self.where_blocked(x, y) is None
+                and not taken(x, y)
+            ):
+                return x, y, theta
+        return None
 
     def draw_start(self, rng: np.random.Generator) -> tuple[float, float, float]:
         """A start pose (x mm, y mm, heading rad): the fixed pose, or one drawn from the region."""

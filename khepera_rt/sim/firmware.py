@@ -496,14 +496,16 @@ class SimulatedFirmware:
     def reset_episode(self) -> None:
         """Put the robot back at the start, wheels stopped (what ``@RESET`` does)."""
         self.robot.set_speeds(0, 0)
-        for _ in range(_START_DRAWS):
-            x, y, theta = self.arena.draw_start(self._start_rng)
-            # in a shared arena the start may be taken by another robot: draw again
-            if self.robot.robot_in_the_way(x, y) is None:
-                self.robot.place(x, y, theta)
-                return
-        # The start region is full of robots: this one stays where it is, stopped (as a
-        # hand would leave it), rather than on top of another.
+        # in a shared arena the start may be taken by another robot: draw again, and when
+        # the region stays full put it down elsewhere, never left in the goal area
+        pose = self.arena.draw_start_clear(
+            self._start_rng, lambda x, y: self.robot.robot_in_the_way(x, y) is not None,
+            _START_DRAWS,
+        )  # fmt: skip
+        if pose is not None:
+            self.robot.place(*pose)
+        # else the arena holds no free pose: it stays where it is, stopped, rather than on
+        # top of another robot
 
     def reappear(self) -> None:
         """Undo a vanish (the pty process's ``reappear_after``): the device is back."""

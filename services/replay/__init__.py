@@ -18,6 +18,11 @@ waits), a single gap capped at ``--max-gap`` seconds.  Messages go with zenoh's 
 congestion control at one priority: a replay is no control loop, and what is recorded should
 arrive whole and in order.
 
+Shares (``khepera/<id>/share/credit``, learning together) are recorded but never replayed: a
+replay shows what a robot did, and live robots with ``share.enabled`` would merge a replayed
+share into what they learn (under a renamed id, as a goal they never saw).  Their count is
+said, and they are not counted as replayed.
+
 Exit status: 0 everything replayed, 1 some messages skipped or the record cut short (the rest
 was replayed), 2 the file cannot be read or the bus cannot be opened, 130 Ctrl-C (clean).
 """
@@ -125,6 +130,8 @@ class Replayed(msgspec.Struct):
     published: int = 0
     bad: int = 0
     failed: int = 0
+    shares: int = 0
+    """Shares found and not replayed (see the module docstring)."""
     keys: dict[str, int] = {}
     robots: list[str] = []
     problem: str | None = None
@@ -149,6 +156,9 @@ def validate(path: Path, rename: str | None = None) -> Replayed:
             continue
         if isinstance(msg, bool):  # a liveliness change: the replay holds the token itself
             continue
+        if isinstance(msg, messages.ShareCredit):  # never taught to live robots
+            found.shares += 1
+            continue
         robots[msg.robot_id] = None
         found.messages += 1
         key = records.TOPIC_OF_TAG[records.tag_of(msg)]
@@ -169,7 +179,7 @@ def _messages(path: Path, rename: str | None) -> Iterator[tuple[int, messages.An
             msg = records.check(reader, entry)
         except records.BadEntry:
             continue  # named by the first pass
-        if isinstance(msg, bool):
+        if isinstance(msg, bool | messages.ShareCredit):
             continue
         if rename is not None:
             msg = msgspec.structs.replace(msg, robot_id=rename)
@@ -348,6 +358,9 @@ def main(args: argparse.Namespace) -> int:
     if interrupted or stop.is_set():
         _err(f"stopped after {done.published} of {found.messages} messages")
         return 130
+    if found.shares:
+        _err(f"not replayed: {found.shares} share message(s) (a replay must not teach live "
+             "robots that share what they learn)")  # fmt: skip
     if found.bad:
         _err(f"skipped {found.bad} bad message{'s' if found.bad != 1 else ''}")
     if done.failed:
