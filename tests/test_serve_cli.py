@@ -26,6 +26,7 @@ def run(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
     ("args", "needle"),
     [
         (["--set", "learner.tau=0"], "learner.tau"),
+        (["--set", "share.enabled=true"], "share.enabled: robots share what they learn over"),
         (["--set", "learner.nonsense=1"], "learner.nonsense"),
         (["--set", "runtime.tick_period=-1"], "runtime.tick_period"),
         (["--baud", "12345"], "serial.baud"),
