@@ -111,7 +111,10 @@ def test_two_serves_share_their_goals_and_refuse_forgeries(tmp_path: Path) -> No
             [*KHEPERA_RT, "serve", "--fast", "--steps", "1500", "--zenoh-config", zconf,
              "--robot-id", "ka", "--arena", "fleet", "--status", "off", "--seed", "2",
              "--summary", str(tmp_path / "a.json"), "--set", "share.enabled=true",
-             "--set", "reward.goal_light_max=350"],
+             "--set", "reward.goal_light_max=350",
+             # pinned, so that a change of the reward defaults leaves A's goals as they are
+             "--set", "reward.goal_reached_by=any_action",
+             "--set", "reward.turn_rule=same_direction"],
             capture_output=True, text=True, timeout=60,
         )  # fmt: skip
         assert a.returncode == 0, a.stderr

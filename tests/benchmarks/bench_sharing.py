@@ -40,7 +40,7 @@ import msgspec
 import numpy as np
 
 from khepera_rt import messages
-from khepera_rt.config import Config, with_overrides
+from khepera_rt.config import Config, parse_override, with_overrides
 from khepera_rt.experiment.batched import run_batch
 from khepera_rt.experiment.run import RunSpec, run_seed
 from khepera_rt.experiment.stats import t975
@@ -98,10 +98,11 @@ class Hooks:
 
 def one_run(
     method: str, index: int, seed: int, steps: int, robots: int, arena: str,
-    fraction: float | None,
+    fraction: float | None, overrides: dict[str, Any],
 ) -> dict[str, Any]:  # fmt: skip
-    """One run of ``robots`` robots in one arena; ``fraction`` None: no sharing."""
-    base = with_overrides(Config(), {"learner.method": method, "sim.arena": arena})
+    """One run of ``robots`` robots in one arena; ``fraction`` None: no sharing;
+    ``overrides``: ``--set`` fields (dotted) for every robot."""
+    base = with_overrides(Config(), {**overrides, "learner.method": method, "sim.arena": arena})
     ids = [f"khepera-{i + 1:02d}" for i in range(robots)]
     specs = []
     for i in range(robots):
@@ -157,7 +158,8 @@ def report(runs: list[dict[str, Any]], args: argparse.Namespace, seconds: float)
         "against not sharing",
         "",
         f"{args.runs} runs a condition, {args.steps} steps, Table 2 defaults (every other field "
-        f"the config's default), share.fraction {args.fraction:g}; seed {args.seed}.  Each value "
+        f"the config's default{', with ' + ', '.join(args.set) if args.set else ''}), "
+        f"share.fraction {args.fraction:g}; seed {args.seed}.  Each value "
         "is the mean over a run's robots, then over runs, with its 95 % t interval; the "
         "difference is paired by run (same robot seeds).",
         "",
@@ -205,11 +207,16 @@ def main(argv: list[str] | None = None) -> int:
                    help="share.fraction when sharing (default: the config's)")  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="a config field for every robot (repeatable), e.g. reward.turn_rule=either")
     p.add_argument("--out", type=Path, help="write results.md and runs.json here")
     args = p.parse_args(argv)
     args.methods = [m for m in args.methods.split(",") if m]
+    overrides = dict(parse_override(text) for text in args.set)
+    with_overrides(Config(), overrides, "--set")  # a bad field is refused before any run
     jobs = [
-        (method, index, run_seed(args.seed, index), args.steps, args.robots, args.arena, frac)
+        (method, index, run_seed(args.seed, index), args.steps, args.robots, args.arena, frac,
+         overrides)
         for index in range(args.runs)
         for method in args.methods
         for frac in (None, args.fraction)
