@@ -58,6 +58,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from khepera_rt.sim.arena import BODY_RADIUS_MM, SENSOR_HEIGHT_MM, Arena
+from khepera_rt.sim.noise import entropy_words, fill_blocks
 
 SUBSTEP_S: Final = 0.01
 """Integration and speed-control period, seconds."""
@@ -363,6 +364,12 @@ class Engine:
         self.position_acc = np.full((n, 2), PROFILE_DEFAULT[1], dtype=np.int64)
         self.profile_speed = np.zeros((n, 2))
         """Position mode's profile speeds, pulses / 10 ms (not rounded)."""
+        words = [entropy_words(s) for s in self.seeds]
+        self._entropy = np.zeros((n, max(len(w) for w in words)), dtype=np.uint64)
+        """Each seed's 32-bit words as SeedSequence takes them (the compiled noise's input)."""
+        self._n_entropy = np.array([len(w) for w in words], dtype=np.int64)
+        for i, w in enumerate(words):
+            self._entropy[i, : len(w)] = w
         self._wheel_block = np.full(n, -1, dtype=np.int64)
         self._wheel = np.ones((n, NOISE_BLOCK, 2))
         self._sensor_block = np.full(n, -1, dtype=np.int64)
@@ -473,12 +480,14 @@ class Engine:
     def _load_wheel_factors(self, robots: np.ndarray, block: int) -> None:
         """Make :attr:`_wheel` hold the wheels' noise factors of ``block`` for ``robots``."""
         stale = robots[self._wheel_block[robots] != block]
-        for i in stale.tolist():
-            f = noise_block(self.seeds[i], _STREAM_WHEEL, block, self._wheel[i])
-            f *= WHEEL_NOISE_SD
-            f += 1.0
-            np.clip(f, 2.0 - _WHEEL_CLIP, _WHEEL_CLIP, out=f)
-            self._wheel_block[i] = block
+        if stale.size:
+            # noise_block(seed, _STREAM_WHEEL, block) * WHEEL_NOISE_SD + 1, clipped, for each
+            # stale robot in one compiled call (khepera_rt/sim/noise.py: the same bits)
+            fill_blocks(
+                stale, self._entropy, self._n_entropy, _STREAM_WHEEL, block, self._wheel,
+                WHEEL_NOISE_SD, 1.0, 2.0 - _WHEEL_CLIP, _WHEEL_CLIP, True,
+            )  # fmt: skip
+            self._wheel_block[stale] = block
 
     def _integrate(self, robots: np.ndarray, s: int, n: int) -> None:
         """Integrate ``n`` sub-steps from sub-step ``s`` (within one noise block) for the
@@ -503,9 +512,13 @@ class Engine:
         if self.noise:
             block = index // NOISE_BLOCK
             due = idx[(self._sensor_block[idx] != block) & (self.sample_index[idx] != index)]
-            for i in due.tolist():
-                noise_block(self.seeds[i], _STREAM_SENSOR, block, self._sensor_z[i])
-                self._sensor_block[i] = block
+            if due.size:
+                # noise_block(seed, _STREAM_SENSOR, block) of each due robot, compiled
+                fill_blocks(
+                    due, self._entropy, self._n_entropy, _STREAM_SENSOR, block,
+                    self._sensor_z, 1.0, 0.0, 0.0, 0.0, False,
+                )  # fmt: skip
+                self._sensor_block[due] = block
         g = self.grid
         # shared: every robot's body is an IR target for the others (the kernel skips self)
         bx, by = (self.x, self.y) if self.shared else (_NO_BODIES, _NO_BODIES)
