@@ -6,7 +6,7 @@ Importing this package registers ``"khepera_rt/Khepera-v0"``::
     import khepera_rt.gym  # registers khepera_rt/Khepera-v0
 
     env = gymnasium.make("khepera_rt/Khepera-v0", arena="open", obs="state")
-    envs = gymnasium.make_vec("khepera_rt/Khepera-v0", num_envs=4, vectorization_mode="async")
+    envs = gymnasium.make_vec("khepera_rt/Khepera-v0", num_envs=64)  # one engine of 64 robots
 
 (``gymnasium.make("khepera_rt.gym:khepera_rt/Khepera-v0")`` imports it by itself.  Gymnasium 1.x
 has no plugin entry points, so there is no ``gymnasium.envs`` entry point to declare.)
@@ -17,11 +17,13 @@ path; default ``config.sim.arena``), ``obs`` (``"readings"`` or ``"state"``), ``
 readings), ``render_mode`` (None or ``"rgb_array"``); and Gymnasium's ``max_episode_steps``
 (default :data:`MAX_EPISODE_STEPS`).
 
-The vector env: the registration has no ``vector_entry_point`` yet, so ``make_vec`` builds a
-``SyncVectorEnv`` (the default) or an ``AsyncVectorEnv`` (``vectorization_mode="async"``, one
-process an env) of single envs.  The batched engine of issue 11 (item 1) will be registered as
-the ``vector_entry_point``, and ``make_vec`` will then step all robots in one engine; the
-single env and these sync/async vectors stay as the reference it is checked against.
+The vector env: ``make_vec`` builds :class:`~khepera_rt.gym.vector.KheperaVectorEnv` (the
+registration's ``vector_entry_point``, the default mode, or ``vectorization_mode=
+"vector_entry_point"``): the N robots step in one simulator engine, each in its own copy of the
+arena, with ``NEXT_STEP`` autoreset; sub-env ``i`` seeded ``s + i`` is the single env seeded
+``s + i``, step for step.  ``vectorization_mode="sync"`` (a ``SyncVectorEnv``) or ``"async"``
+(an ``AsyncVectorEnv``, one process an env) of single envs stay available, as the reference
+it is checked against.
 """
 
 from __future__ import annotations
@@ -33,18 +35,17 @@ try:
 except ImportError as exc:  # pragma: no cover - gymnasium is in the [gym] and [test] extras
     raise ImportError("khepera_rt.gym needs gymnasium: pip install 'khepera-rt[gym]'") from exc
 
-from khepera_rt.gym.env import OBS_KINDS, KheperaEnv
+from khepera_rt.gym.env import MAX_EPISODE_STEPS, OBS_KINDS, KheperaEnv
+from khepera_rt.gym.vector import KheperaVectorEnv
 
-__all__ = ["ENV_ID", "MAX_EPISODE_STEPS", "OBS_KINDS", "KheperaEnv"]
+__all__ = ["ENV_ID", "MAX_EPISODE_STEPS", "OBS_KINDS", "KheperaEnv", "KheperaVectorEnv"]
 
 ENV_ID: Final = "khepera_rt/Khepera-v0"
-MAX_EPISODE_STEPS: Final = 1000
-"""Default episode limit: 100 s of robot time at the paper's 0.1 s tick (``TimeLimit``
-truncates there; a learned route of the default arena takes about 60 ticks)."""
 
 if ENV_ID not in gymnasium.registry:
     gymnasium.register(
         id=ENV_ID,
         entry_point="khepera_rt.gym.env:KheperaEnv",
+        vector_entry_point="khepera_rt.gym.vector:KheperaVectorEnv",
         max_episode_steps=MAX_EPISODE_STEPS,
     )

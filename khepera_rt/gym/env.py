@@ -67,7 +67,7 @@ from khepera_rt.sim.arena import Arena, load_arena
 from khepera_rt.sim.firmware import SimulatedFirmware, make_firmware
 from khepera_rt.task import N_ACTIONS, Outcome, RewardDetector
 
-__all__ = ["OBS_KINDS", "KheperaEnv"]
+__all__ = ["MAX_EPISODE_STEPS", "OBS_KINDS", "KheperaEnv"]
 
 OBS_KINDS: Final = ("readings", "state")
 """The observation kinds: the 16 raw readings, or the Table 1 state."""
@@ -75,6 +75,9 @@ OBS_KINDS: Final = ("readings", "state")
 _READING_HIGH: Final = np.array([PROXIMITY_RANGE[1]] * N_SENSORS + [LIGHT_RANGE[1]] * N_SENSORS)
 _SEED_DRAW: Final = 2**32
 """A run seed drawn from ``np_random`` is below this (``runtime.seed``'s range)."""
+MAX_EPISODE_STEPS: Final = 1000
+"""Default episode limit: 100 s of robot time at the paper's 0.1 s tick (``TimeLimit``
+truncates there; a learned route of the default arena takes about 60 ticks)."""
 
 
 class KheperaEnv(gym.Env[Any, Any]):

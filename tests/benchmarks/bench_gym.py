@@ -6,10 +6,12 @@ One env step is one 0.1 s action of the simulated robot (advance 0.1 s of 10 ms 
 the noise, read the 16 sensors, the reward detector), the actions drawn at random from the
 four; an episode that ends (a goal, or the 1000-step TimeLimit) is reset.  Figures: the
 unwrapped :class:`~khepera_rt.gym.KheperaEnv`, ``gymnasium.make`` (its wrappers: TimeLimit,
-OrderEnforcing, PassiveEnvChecker), and ``gymnasium.make_vec`` with 2 and 4 envs, sync (one
-process) and async (a process an env); a vector's figure counts every sub-env's steps.  Each
-is the median over the repeats of ``--steps`` steps (vector: ``--steps`` steps of every
-sub-env).  The vector env is the path the batched engine (issue 11, item 1) will replace.
+OrderEnforcing, PassiveEnvChecker), ``gymnasium.make_vec`` with 2 and 4 envs, sync (one
+process) and async (a process an env), and ``make_vec``'s default, the vector env over the
+batched engine (:class:`~khepera_rt.gym.KheperaVectorEnv`: one engine of N robots, one process)
+with 4, 16 and 64 envs beside sync vectors of as many single envs; a vector's figure counts
+every sub-env's steps.  Each is the median over the repeats of ``--steps`` steps (vector:
+``--steps`` steps of every sub-env up to 4 envs, and as many env steps in all beyond).
 """
 
 from __future__ import annotations
@@ -70,25 +72,32 @@ def main() -> int:
         ("KheperaEnv (unwrapped)", lambda s: single(KheperaEnv(arena=args.arena), args.steps, s)),
         ("gymnasium.make", lambda s: single(gym.make(ENV_ID, arena=args.arena), args.steps, s)),
     ]
-    for mode in ("sync", "async"):
-        for n in (2, 4):
+    sizes = [("sync", 2), ("async", 2), ("async", 4)]
+    sizes += [(mode, n) for n in (4, 16, 64) for mode in ("vector_entry_point", "sync")]
+    for mode, n in sizes:
+        # beyond 4 envs, the same env steps in all as at 4 (a sync vector of 64 is slow)
+        steps = args.steps if n <= 4 else max(50, args.steps * 4 // n)
 
-            def run(s: int, mode: str = mode, n: int = n) -> float:
-                return vector(
-                    lambda: gym.make_vec(
-                        ENV_ID, num_envs=n, vectorization_mode=mode, arena=args.arena
-                    ),
-                    args.steps,
-                    s,
-                )
+        def run(s: int, mode: str = mode, n: int = n, steps: int = steps) -> float:
+            return vector(
+                lambda: gym.make_vec(ENV_ID, num_envs=n, vectorization_mode=mode, arena=args.arena),
+                steps,
+                s,
+            )
 
-            cases.append((f"make_vec {mode}, {n} envs", run))
+        label = "engine" if mode == "vector_entry_point" else mode
+        cases.append((f"make_vec {label}, {n} envs", run))
+    medians = {}
     for label, case in cases:
         rates = [case(seed) for seed in range(args.repeats)]
+        medians[label] = statistics.median(rates)
         print(
-            f"{label:<24} median {statistics.median(rates):>8,.0f} env steps/s "
+            f"{label:<28} median {medians[label]:>8,.0f} env steps/s "
             f"(min {min(rates):,.0f}, max {max(rates):,.0f})"
         )
+    for n in (4, 16, 64):
+        engine, sync = medians[f"make_vec engine, {n} envs"], medians[f"make_vec sync, {n} envs"]
+        print(f"{n} envs: the engine vector is {engine / sync:.1f}x the sync vector of single envs")
     return 0
 
 
