@@ -859,10 +859,16 @@ def _model_one(
                 den = ddx * ey - ddy * ex
                 if den == 0.0:
                     continue  # parallel
-                inv = 1.0 / den
                 qx = ir_ax[cell, w] - ox
                 qy = ir_ay[cell, w] - oy
-                t = (qx * ey - qy * ex) * inv
+                num = qx * ey - qy * ex
+                # t = num / den is > 0 only if num and den have one sign (the rounded product
+                # num * (1 / den) keeps the sign, or is 0): a wall behind the ray is skipped
+                # before its division, and the test below sees the same t as before
+                if not ((num > 0.0 and den > 0.0) or (num < 0.0 and den < 0.0)):
+                    continue
+                inv = 1.0 / den
+                t = num * inv
                 u = (qx * ddy - qy * ddx) * inv
                 if t > 1e-9 and 0.0 <= u <= 1.0 and t < best:
                     best = t
@@ -896,10 +902,13 @@ def _model_one(
             den = tlx * ey - tly * ex
             if den == 0.0:
                 continue
-            inv = 1.0 / den
             qx = sh_ax[cell, w] - ox
             qy = sh_ay[cell, w] - oy
-            t = (qx * ey - qy * ex) * inv
+            num = qx * ey - qy * ex
+            if not ((num > 0.0 and den > 0.0) or (num < 0.0 and den < 0.0)):
+                continue  # t <= 0: the wall is behind the sensor (as for the IR rays)
+            inv = 1.0 / den
+            t = num * inv
             u = (qx * tly - qy * tlx) * inv
             # a wall shadows only where it is taller than the sensor-to-lamp line
             if (t > 1e-9 and 0.0 <= u <= 1.0 and t < 1.0 - 1e-9
