@@ -3,9 +3,10 @@
 Prints, on the machine it runs on:
 
 * engine robot-steps a second on one core at R = 1, 20, 60, 200 robots (median of
-  ``--repeats``): a robot-step is one 0.1 s control step, 10 sub-steps of 10 ms physics with
-  the swept collisions, then a read of the 8 IR and 8 light sensors and new wheel speeds
-  (one of the paper's four actions at random, so the robots spend time against walls);
+  ``--repeats``; per second of wall time, and per second of the process's CPU time): a
+  robot-step is one 0.1 s control step, 10 sub-steps of 10 ms physics with the swept
+  collisions, then a read of the 8 IR and 8 light sensors and new wheel speeds (one of the
+  paper's four actions at random, so the robots spend time against walls);
 * the paper's experiment (``--runs`` x 3 methods x ``--steps``; learner included, plots and
   reports excluded) with the batched path and with the reference path (``--engine serve``),
   each over ``--jobs`` processes, their wall times and the ratio, and whether every run gave
@@ -38,21 +39,24 @@ from khepera_rt.sim.engine import Engine, warm_up
 SPEEDS = np.array(ACTION_SPEEDS)
 
 
-def engine_rate(robots: int, ticks: int, seed: int = 0) -> float:
-    """Robot-steps a second of an engine of ``robots`` over ``ticks`` control steps."""
+def engine_rate(robots: int, ticks: int, seed: int = 0) -> tuple[float, float]:
+    """Robot-steps a second of an engine of ``robots`` over ``ticks`` control steps: per
+    second of wall time and per second of this process's CPU time (the engine is one
+    thread; on a machine shared with other work the CPU figure is the steadier one)."""
     arena = load_arena("default")
     rng = np.random.default_rng(seed)
     engine = Engine(arena, [int(s) for s in rng.integers(0, 2**32, robots)])
     for i in range(robots):
         engine.place(i, *arena.draw_start(rng))
     actions = rng.integers(0, 4, (ticks, robots))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for k in range(ticks):
         engine.advance_to_step(10 * (k + 1))
         engine.read_sensors()
         pick = SPEEDS[actions[k]]
         engine.set_speeds(pick[:, 0], pick[:, 1])
-    return robots * ticks / (time.perf_counter() - t0)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return robots * ticks / wall, robots * ticks / cpu
 
 
 def experiment(engine: str, runs: int, steps: int, jobs: int) -> tuple[float, list[dict]]:
@@ -86,9 +90,12 @@ def main() -> int:
     for robots in (1, 20, 60, 200):
         ticks = max(50, args.robot_steps // robots)
         engine_rate(robots, 20)  # a first pass: numba's cache, arrays, the noise caches
-        rates = [engine_rate(robots, ticks, seed) for seed in range(args.repeats)]
+        pairs = [engine_rate(robots, ticks, seed) for seed in range(args.repeats)]
+        rates = [wall for wall, _ in pairs]
+        cpu = statistics.median(c for _, c in pairs)
         print(f"  R = {robots:4d}: {statistics.median(rates):10,.0f}  "
-              f"(min {min(rates):,.0f}, max {max(rates):,.0f}, {ticks} ticks)")
+              f"(min {min(rates):,.0f}, max {max(rates):,.0f}, {ticks} ticks; "
+              f"{cpu:,.0f} per CPU second)")
     n = args.runs * 3 * args.steps
     print(f"experiment: 3 methods x {args.runs} runs x {args.steps} steps = {n:,} steps, "
           f"{jobs} processes, learner included, no reports or plots:")
