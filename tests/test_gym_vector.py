@@ -229,3 +229,32 @@ def test_bad_calls_give_clear_errors() -> None:
         KheperaVectorEnv(2, render_mode="rgb_array")
     with pytest.raises(ValueError, match="obs: 'pixels'"):  # the single env's own check
         KheperaVectorEnv(2, obs="pixels")
+
+
+def test_gymnasiums_vector_wrappers_read_its_autoreset(near_lamp: str) -> None:
+    """RecordEpisodeStatistics counts episodes by the autoreset mode in the metadata: every
+    episode it reports is one that ended, with the return the single env's rewards sum to."""
+    envs = gym.wrappers.vector.RecordEpisodeStatistics(
+        gym.make_vec(ENV_ID, num_envs=2, arena=near_lamp, max_episode_steps=40)
+    )
+    envs.reset(seed=0)
+    returns, lengths, ours, steps = [], [], [0.0, 0.0], [0, 0]
+    done = np.zeros(2, dtype=bool)
+    for _ in range(30):
+        _, rewards, terminated, truncated, info = envs.step(np.zeros(2, dtype=np.int64))
+        for i in range(2):
+            if done[i]:  # the autoreset step: no part of an episode
+                ours[i], steps[i] = 0.0, 0
+            else:
+                ours[i] += rewards[i]
+                steps[i] += 1
+        done = terminated | truncated
+        if "episode" in info:
+            ended = np.flatnonzero(info["_episode"])
+            assert ended.tolist() == np.flatnonzero(done).tolist()
+            returns += info["episode"]["r"][ended].tolist()
+            lengths += info["episode"]["l"][ended].tolist()
+            assert returns[-len(ended):] == [ours[i] for i in ended]
+            assert lengths[-len(ended):] == [steps[i] for i in ended]
+    assert len(returns) >= 4 and all(r >= 200.0 - 5.0 * 30 for r in returns)
+    assert 200.0 in returns  # a clean drive to the lamp
