@@ -364,7 +364,8 @@ class Engine:
         self.position_acc = np.full((n, 2), PROFILE_DEFAULT[1], dtype=np.int64)
         self.profile_speed = np.zeros((n, 2))
         """Position mode's profile speeds, pulses / 10 ms (not rounded)."""
-        words = [entropy_words(s) for s in self.seeds]
+        # (without noise no block is drawn, so any seed will do, as before the compiled noise)
+        words = [entropy_words(s) if noise else [0] for s in self.seeds]
         self._entropy = np.zeros((n, max(len(w) for w in words)), dtype=np.uint64)
         """Each seed's 32-bit words as SeedSequence takes them (the compiled noise's input)."""
         self._n_entropy = np.array([len(w) for w in words], dtype=np.int64)
