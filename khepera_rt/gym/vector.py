@@ -221,25 +221,22 @@ class KheperaVectorEnv(VectorEnv[Any, Any, Any]):
         self._advance()
         sample = engine.read_sensors()
         rows = sample.tolist()
-        acts = a.tolist()
         resets = resetting.tolist()
         n = self.num_envs
-        rewards = np.zeros(n)
-        terminated = np.zeros(n, dtype=bool)
         outcomes = []
-        for i, (detector, row, act, fresh) in enumerate(
-            zip(self.detectors, rows, acts, resets, strict=True)
-        ):
-            tick = _Tick(row[:8], row[8:])
+        # one robot at a time, its own detector (plain Python: per-element numpy assignment
+        # would cost more than the loop; the arrays are built once below)
+        for detector, row, act, fresh in zip(self.detectors, rows, a.tolist(), resets,
+                                             strict=True):  # fmt: skip
             if fresh:
                 # the single env's unseeded reset(): a new episode, assessed with no action
                 detector.reset()
-                outcome = detector.assess(tick, None)  # type: ignore[arg-type]
-            else:
-                outcome = detector.assess(tick, int(act))  # type: ignore[arg-type]
-                rewards[i] = outcome.reward
-                terminated[i] = outcome.goal
-            outcomes.append(outcome)
+                act = None
+            outcomes.append(detector.assess(_Tick(row[:8], row[8:]), act))  # type: ignore[arg-type]
+        rewards = np.array([0.0 if f else o.reward for o, f in zip(outcomes, resets, strict=True)])
+        terminated = np.array(
+            [not f and o.goal for o, f in zip(outcomes, resets, strict=True)], dtype=bool
+        )
         self._elapsed[resetting] = 0
         self._elapsed[~resetting] += 1
         if self.max_episode_steps is None:
