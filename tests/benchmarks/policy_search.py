@@ -62,9 +62,11 @@ class _PolicyAgents(batched.BatchedAgents):
         self.draw = np.random.default_rng(type(self).seed).random
         self.ticks = [0] * n
         self.first_goal = [-1] * n
+        self.visits = np.zeros((n, N_BASE))
 
     def step(self, i: int, reward: float) -> int:
         self.ticks[i] += 1
+        self.visits[i, self._rows[i][0]] += 1
         cum = self.cum[i]
         if cum is None:
             return super().step(i, reward)
@@ -87,6 +89,7 @@ def run(
     sets: dict[str, str],
     method: str = "random",
     hold: np.ndarray | None = None,
+    agents: list[Any] | None = None,
 ) -> tuple[list[Any], list[int]]:
     """Each table on ``runs`` runs of the experiment's seeds for ``seed`` (a ``None`` table
     is the run's own learner, ``method``, started from ``hold`` if given); results and
@@ -111,12 +114,55 @@ def run(
         results = batched.run_batch(all_specs)
     finally:
         batched.BatchedAgents = original  # type: ignore[misc]
+    if agents is not None:
+        agents.extend(made)
     return results, made[0].first_goal
 
 
 def softmax(logits: np.ndarray) -> np.ndarray:
     e = np.exp(logits - logits.max(axis=-1, keepdims=True))
     return e / e.sum(axis=-1, keepdims=True)
+
+
+def y_of_state(state: int) -> list[int]:
+    """Table 1's interval vector of a base state."""
+    y = []
+    for n in (3, 3, 3, 3, 2):
+        y.append(state % n)
+        state //= n
+    return y
+
+
+def compare(
+    arena: str, best: np.ndarray, runs: int, steps: int, sets: dict[str, str], tau: float
+) -> None:
+    """Where the searched policy and On-line PS spend their ticks, and what each does there."""
+    mine: list[Any] = []
+    ps: list[Any] = []
+    pol_res, _ = run(arena, [best], runs, steps, seed=0, sets=sets, agents=mine)
+    ps_res, _ = run(arena, [None], runs, steps, seed=0, sets=sets, method="profit_sharing",
+                    agents=ps)  # fmt: skip
+    v_pol, v_ps = mine[0].visits.sum(axis=0), ps[0].visits.sum(axis=0)
+    w = np.stack([a._ps._w[:N_BASE] for a in ps[0].agents])
+    p = np.exp((w - w.max(axis=-1, keepdims=True)) / tau)
+    p /= p.sum(axis=-1, keepdims=True)
+    print(
+        f"\nsearched policy ({statistics.mean(r.goals for r in pol_res):.2f} goals) against "
+        f"On-line PS ({statistics.mean(r.goals for r in ps_res):.2f} goals), the 14 base "
+        "states with the most ticks of the two:"
+    )
+    print(
+        "state y1..y5 | share of ticks: searched, PS | searched p(f, b, r, l) | PS's Eq. 1 "
+        "p at the end, mean of the runs"
+    )
+    for s in np.argsort(-(v_pol / v_pol.sum() + v_ps / v_ps.sum()))[:14]:
+        print(
+            f"{s:3d} {y_of_state(int(s))} | {v_pol[s] / v_pol.sum():.3f} "
+            f"{v_ps[s] / v_ps.sum():.3f} | "
+            + " ".join(f"{x:.2f}" for x in best[s])
+            + " | "
+            + " ".join(f"{x:.2f}" for x in p[:, s].mean(axis=0))
+        )
 
 
 def _ci(xs: list[float]) -> str:
@@ -141,12 +187,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
     parser.add_argument("--save", type=str, default=None, help="write mu (162 x 4) as .npy")
     parser.add_argument("--load", type=str, default=None, help="skip the search: mu from .npy")
+    parser.add_argument(
+        "--compare",
+        action="store_true",
+        help="also print, for the most visited base states, the searched policy beside what "
+        "On-line PS learned by 5000 steps (the experiment's seeds)",
+    )
     args = parser.parse_args(argv)
     sets = dict(s.split("=", 1) for s in args.set)
     rng = np.random.default_rng(args.seed)
     mu = np.zeros((N_BASE, N_ACTIONS))
     sigma = np.full((N_BASE, N_ACTIONS), args.sigma0)
     t0 = time.perf_counter()
+    if args.load:
+        print(
+            f"# policy search, {args.arena}: mu loaded from {args.load} (no search); sets "
+            f"{sets or 'none'} ({cpu_model()})"
+        )
     print(f"# policy search, {args.arena}, CEM {args.generations} x {args.population} "
           f"(elite {args.elite}), {args.train_runs} runs x {args.train_steps} steps a "
           f"candidate; sets {sets or 'none'} ({cpu_model()})")  # fmt: skip
@@ -161,11 +218,14 @@ def main(argv: list[str] | None = None) -> int:
                            for c in range(args.population)])  # fmt: skip
         goals = np.array([statistics.mean(r.goals for r in results[c * k:(c + 1) * k])
                           for c in range(args.population)])  # fmt: skip
-        elite = np.argsort(totals)[-args.elite:]
+        elite = np.argsort(totals)[-args.elite :]
         mu = logits[elite].mean(axis=0)
         sigma = np.maximum(logits[elite].std(axis=0), args.sigma_min)
-        print(f"{g} | {totals[elite].mean():+.1f} | {totals.max():+.1f} | "
-              f"{goals[elite].mean():.2f} | {time.perf_counter() - t0:.0f}", flush=True)
+        print(
+            f"{g} | {totals[elite].mean():+.1f} | {totals.max():+.1f} | "
+            f"{goals[elite].mean():.2f} | {time.perf_counter() - t0:.0f}",
+            flush=True,
+        )
     if args.load:
         mu = np.load(args.load)
     if args.save:
@@ -176,25 +236,46 @@ def main(argv: list[str] | None = None) -> int:
     goals = [r.goals for r in res]
     ticks_a_goal = args.steps / max(statistics.mean(goals), 1e-9)
     bound = [0.0 if t < 0 else 1 + (args.steps - t) / ticks_a_goal for t in first]
-    print(f"\nsearched policy softmax(mu) on the experiment's seeds (seed 0, {args.runs} x "
-          f"{args.steps}): total {_ci([r.total_reward for r in res])} "
-          f"({statistics.mean(goals):.2f} goals a run, {ticks_a_goal:.0f} ticks a goal)")
-    print(f"Random Search on the same seeds: total {_ci([r.total_reward for r in rnd])} "
-          f"({statistics.mean(r.goals for r in rnd):.2f} goals), first goal median "
-          f"{statistics.median([t if t >= 0 else args.steps + 1 for t in first])}")
-    print(f"bound (Random until its first goal, then the searched policy): "
-          f"{statistics.mean(bound):.2f} goals, {200 * statistics.mean(bound):+.0f}")
+    print(
+        f"\nsearched policy softmax(mu) on the experiment's seeds (seed 0, {args.runs} x "
+        f"{args.steps}): total {_ci([r.total_reward for r in res])} "
+        f"({statistics.mean(goals):.2f} goals a run, {ticks_a_goal:.0f} ticks a goal)"
+    )
+    print(
+        f"Random Search on the same seeds: total {_ci([r.total_reward for r in rnd])} "
+        f"({statistics.mean(r.goals for r in rnd):.2f} goals), first goal median "
+        f"{statistics.median([t if t >= 0 else args.steps + 1 for t in first])}"
+    )
+    print(
+        f"bound (Random until its first goal, then the searched policy): "
+        f"{statistics.mean(bound):.2f} goals, {200 * statistics.mean(bound):+.0f}"
+    )
     config = with_overrides(Config(), sets)
     tau, w0 = config.learner.tau, config.learner.w0
     p = np.maximum(best, 0.01)
     for method in ("profit_sharing", "partition"):
-        held, _ = run(args.arena, [None], args.runs, args.steps, seed=0, sets=sets,
-                      method=method, hold=w0 + tau * np.log(p / p.max(axis=1, keepdims=True)))
-        print(f"{method} started from the searched policy (w = w0 + tau ln(p / max p), p "
-              f"floored at 0.01), learning on: total {_ci([r.total_reward for r in held])} "
-              f"({statistics.mean(r.goals for r in held):.2f} goals)")
+        held, _ = run(
+            args.arena,
+            [None],
+            args.runs,
+            args.steps,
+            seed=0,
+            sets=sets,
+            method=method,
+            hold=w0 + tau * np.log(p / p.max(axis=1, keepdims=True)),
+        )
+        print(
+            f"{method} started from the searched policy (w = w0 + tau ln(p / max p), p "
+            f"floored at 0.01), learning on: total {_ci([r.total_reward for r in held])} "
+            f"({statistics.mean(r.goals for r in held):.2f} goals)"
+        )
+    if args.compare:
+        compare(args.arena, best, args.runs, args.steps, sets, tau)
     visited = np.argsort(-np.abs(mu).sum(axis=1))[:12]
-    print("\nmu's policy in its 12 most decided states (state: p forward, backward, right, left)")
+    print(
+        "\nmu's policy in its 12 most decided states, by |mu| (some are seldom visited; "
+        "--compare shows the visited ones) (state: p forward, backward, right, left)"
+    )
     for s in visited:
         p = best[s]
         print(f"  {s}: " + " ".join(f"{x:.2f}" for x in p))
