@@ -93,9 +93,13 @@ def test_monitor_sees_the_start_and_resume_of_a_restarted_serve(tmp_path: Path) 
 
 def test_a_monitor_that_joins_late_gets_the_start_and_counts_from_it(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
+    began = time.monotonic()
     serve = _serve(endpoint, tmp_path)
     try:
-        began = time.monotonic()
+        # its first checkpoint comes ticks after its start event: from then on, the start
+        # event's time is in the past however long the serve took to start (a loaded machine)
+        _wait(lambda: any((tmp_path / "ckpt").glob("*.ckpt")), 60, "the serve's first checkpoint")
+        assert serve.poll() is None, serve.communicate()
         time.sleep(3.0)  # the start event is long gone when the monitor arrives
         once = subprocess.run(
             [*KHEPERA_RT, "monitor", "--once", "--wait", "2", "--endpoint", endpoint],

@@ -127,11 +127,16 @@ def test_injected_faults_are_counted_published_and_survived(
 ) -> None:
     summary = tmp_path / "summary.json"
     sub = Subscriber(subscriber_script, loopback_endpoint, "faulty", seconds=60, want=10_000)
+    # A reset banner every simulated second, not one at 3 s: the simulator's clock starts
+    # with its process, so how many ticks came before a banner depended on the machine's
+    # load, and a lone banner that fell on a reopen (after a run of faults) was taken, as it
+    # must be, for the reset an open expects and never counted (1 run in 4 at a load
+    # average near 9).  Of six, the ones between reopens fail their ticks.
     proc = serve(
         "--robot-id", "faulty", "--set", f"bus.endpoint={loopback_endpoint}", "--steps", "60",
         "--summary", str(summary), "--seed", "2",
         "--sim-arg=--junk-rate=0.06", "--sim-arg=--drop-rate=0.04",
-        "--sim-arg=--truncate-rate=0.04", "--sim-arg=--banner-at=3",
+        "--sim-arg=--truncate-rate=0.04", "--sim-arg=--banner-every=1",
         "--sim-arg=--vanish-after=4", "--sim-arg=--reappear-after=0.5",
     )  # fmt: skip
     try:

@@ -42,9 +42,12 @@ import tty
 from collections import deque
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import IO
+from typing import IO, TYPE_CHECKING
 
-from khepera_rt.sim.firmware import DeviceVanished, SimulatedFirmware
+if TYPE_CHECKING:
+    # only the simulator process itself serves a firmware (and imports it, with the engine's
+    # numba kernels); a serve or a fleet that spawns one needs none of it
+    from khepera_rt.sim.firmware import SimulatedFirmware
 
 BITS_PER_CHAR = 11
 """8 data bits, 2 stop bits and a start bit."""
@@ -95,6 +98,8 @@ def serve_pty(
     ``lock`` (held around every call into the firmware) and one clock origin ``t0`` (a
     ``time.monotonic()``; default: now).
     """
+    from khepera_rt.sim.firmware import DeviceVanished
+
     char_time = BITS_PER_CHAR / baud if baud else 0.0
     link_path = Path(link) if link is not None else None
     guard = lock if lock is not None else contextlib.nullcontext()
@@ -144,7 +149,7 @@ def serve_pty(
                         if realtime:
                             with guard:
                                 fw.advance_to(time.monotonic() - t0)
-                    return
+                    break
                 end = time.monotonic() + delay
                 while time.monotonic() < end and not should_stop():
                     _wait(wakeup_fd, min(0.05, end - time.monotonic()))
@@ -184,6 +189,12 @@ def serve_pty(
                 due = max(arrived, rx_free) + len(data) * char_time if char_time else arrived
                 rx_free = due
                 inbox.append((due, data))
+        if realtime:
+            # The robot moved on until now, not until the last look (up to 50 ms ago): what
+            # the caller reports on stopping (how far it went since the last command) counts
+            # all of it.
+            with guard:
+                fw.advance_to(time.monotonic() - t0)
     finally:
         pty.close()
 
