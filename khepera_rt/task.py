@@ -117,6 +117,7 @@ class RewardDetector:
             )
         self.config = config
         self._goal_sensors = tuple(config.goal_light_sensors)
+        self._goal_all = self._goal_sensors == tuple(range(N_SENSORS))
         self._goal_min = config.goal_light_combine == "min"
         self._goal_by_move = config.goal_reached_by == "move"
         self._onset = config.obstacle_rule in ("onset", "access_or_crush")
@@ -145,7 +146,10 @@ class RewardDetector:
         else:
             self._turn_run = 0
             self._turn_action = -1
-        light = [readings.light[i] for i in self._goal_sensors]
+        # all 8 sensors (the default): the readings themselves, without a copy
+        light = (
+            readings.light if self._goal_all else [readings.light[i] for i in self._goal_sensors]
+        )
         bright = min(light) if self._goal_min else sum(light) / len(light)
         goal = bright <= cfg.goal_light_max
         if self._goal_by_move and last_action not in MOVE_ACTIONS:

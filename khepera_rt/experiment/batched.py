@@ -277,15 +277,16 @@ def run_batch(
             lost = fell & has_last
             last_good = np.where(lost[:, None], last_good, sample)
             has_last = ~lost
-        rows = sample.tolist()
+        proximity_rows = sample[:, :8].tolist()
+        light_rows = sample[:, 8:].tolist()
         agents.encode(sample)
         if hooks is not None:
             hooks.before_tick(k)
         movers: list[int] = []
         left: list[int] = []
         right: list[int] = []
-        for i, (run, assess, row, gone) in enumerate(
-            zip(runs, assessors, rows, lost.tolist(), strict=True)
+        for i, (run, assess, proximity, light, gone) in enumerate(
+            zip(runs, assessors, proximity_rows, light_rows, lost.tolist(), strict=True)
         ):
             if gone:
                 # the tick is lost to the learner; the wheels keep the last speeds
@@ -295,7 +296,7 @@ def run_batch(
                 continue
             # the detector only indexes the readings: lists, without Readings' validation
             # (the engine's readings are in range by construction)
-            outcome = assess(_Readings(row[:8], row[8:]), run.last_action)  # type: ignore[arg-type]
+            outcome = assess(_Readings(proximity, light), run.last_action)  # type: ignore[arg-type]
             reward = outcome.reward
             run.total_reward += reward
             kind = outcome.kind

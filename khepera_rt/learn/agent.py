@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 from collections import deque
 from collections.abc import Sequence
+from itertools import chain
 from typing import Any
 
 import msgspec
@@ -131,7 +132,7 @@ class Agent:
             if self._cur_base >= 0:
                 self._history.appendleft(self._cur_y)
                 if len(self._history) == self._c:
-                    self._history_vec = tuple(v for yy in self._history for v in yy)
+                    self._history_vec = tuple(chain.from_iterable(self._history))
         else:
             recorded_history = self._history_vec
         part = self._part
