@@ -39,6 +39,11 @@ from khepera_rt.experiment.run import ExperimentSpec, make_specs
 
 N_BASE = 162
 N_ACTIONS = 4
+ACTION_NAMES = ("forward", "backward", "right", "left")
+OBSTACLE_PENALTY = Config().reward.obstacle_penalty
+TURN_PENALTY = Config().reward.turn_penalty
+"""The default rewards of the two penalties (the tally of what each action earned reads
+them; with other ``--set`` rewards the tally would be off, and it says so by counting 0)."""
 
 
 class _PolicyAgents(batched.BatchedAgents):
@@ -63,20 +68,38 @@ class _PolicyAgents(batched.BatchedAgents):
         self.ticks = [0] * n
         self.first_goal = [-1] * n
         self.visits = np.zeros((n, N_BASE))
+        # what each action earned on the tick after it: uses, obstacle and turning penalties
+        self.prev = [-1] * n
+        self.earned = np.zeros((N_ACTIONS, 3))
+
+    def _tally(self, i: int, reward: float) -> None:
+        prev = self.prev[i]
+        if prev >= 0:
+            self.earned[prev, 0] += 1
+            if reward == OBSTACLE_PENALTY:
+                self.earned[prev, 1] += 1
+            elif reward == TURN_PENALTY:
+                self.earned[prev, 2] += 1
 
     def step(self, i: int, reward: float) -> int:
         self.ticks[i] += 1
         self.visits[i, self._rows[i][0]] += 1
+        self._tally(i, reward)
         cum = self.cum[i]
         if cum is None:
-            return super().step(i, reward)
-        row = cum[self._rows[i][0]]
-        return int(np.searchsorted(row, self.draw() * row[-1], side="right"))
+            action = super().step(i, reward)
+        else:
+            row = cum[self._rows[i][0]]
+            action = int(np.searchsorted(row, self.draw() * row[-1], side="right"))
+        self.prev[i] = action
+        return action
 
     def end_episode(self, i: int, reward: float) -> None:
         if self.first_goal[i] < 0:
             self.first_goal[i] = self.ticks[i] + 1
         self.ticks[i] += 1
+        self._tally(i, reward)
+        self.prev[i] = -1
         super().end_episode(i, reward)
 
 
@@ -155,6 +178,21 @@ def compare(
         "state y1..y5 | share of ticks: searched, PS | searched p(f, b, r, l) | PS's Eq. 1 "
         "p at the end, mean of the runs"
     )
+    rnd: list[Any] = []
+    run(arena, [None], runs, steps, seed=0, sets=sets, agents=rnd)
+    print(
+        "\nwhat each action earned on the tick after it (the experiment's seeds): uses a "
+        "run, obstacle and turning penalties per 1000 uses"
+    )
+    for name, made in (("Random Search", rnd), ("On-line PS", ps), ("searched policy", mine)):
+        e = made[0].earned
+        cells = [
+            f"{ACTION_NAMES[a]} {e[a, 0] / runs:.0f}: {1000 * e[a, 1] / max(e[a, 0], 1):.1f}, "
+            f"{1000 * e[a, 2] / max(e[a, 0], 1):.1f}"
+            for a in range(N_ACTIONS)
+        ]
+        print(f"  {name}: " + "; ".join(cells))
+    print()
     for s in np.argsort(-(v_pol / v_pol.sum() + v_ps / v_ps.sum()))[:14]:
         print(
             f"{s:3d} {y_of_state(int(s))} | {v_pol[s] / v_pol.sum():.3f} "
