@@ -144,3 +144,31 @@ def subscriber_script(tmp_path: Path) -> Path:
     path = tmp_path / "subscriber.py"
     path.write_text(SUBSCRIBER, encoding="utf-8")
     return path
+
+
+# The open arena with a fixed start 150 mm left of the lamp, facing it: forward reaches the
+# goal (the brightest light sensor at or below 100) within a few ticks, so episodes end by a
+# goal or by a short time limit (the Gymnasium envs' tests).
+NEAR_LAMP = """\
+name = "near_lamp"
+[boundary]
+points = [[0, 0], [480, 0], [480, 360], [0, 360], [0, 0]]
+[[obstacle]]
+name = "lamp stand"
+points = [[393, 273], [423, 273], [423, 303], [393, 303], [393, 273]]
+[lamp]
+position = [408, 288]
+[start]
+pose = [258, 288, 0]
+[goal]
+center = [408, 288]
+radius = 110
+"""
+
+
+@pytest.fixture
+def near_lamp(tmp_path: Path) -> str:
+    """The NEAR_LAMP arena as a file; its path."""
+    path = tmp_path / "near_lamp.toml"
+    path.write_text(NEAR_LAMP, encoding="utf-8")
+    return str(path)

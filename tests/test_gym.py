@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import asyncio
 import warnings
-from pathlib import Path
 
 import gymnasium as gym
 import msgspec
@@ -21,31 +20,6 @@ from khepera_rt.gym import ENV_ID, KheperaEnv
 from khepera_rt.learn.encoding import TABLE1
 from khepera_rt.runtime import ListPublisher, build_fast_loop
 from khepera_rt.sim.arena import ArenaError
-
-# The open arena with a fixed start 150 mm left of the lamp, facing it: forward reaches the
-# goal (the brightest light sensor at or below 100) within a few ticks.
-NEAR_LAMP = """\
-name = "near_lamp"
-[boundary]
-points = [[0, 0], [480, 0], [480, 360], [0, 360], [0, 0]]
-[[obstacle]]
-name = "lamp stand"
-points = [[393, 273], [423, 273], [423, 303], [393, 303], [393, 273]]
-[lamp]
-position = [408, 288]
-[start]
-pose = [258, 288, 0]
-[goal]
-center = [408, 288]
-radius = 110
-"""
-
-
-@pytest.fixture
-def near_lamp(tmp_path: Path) -> Path:
-    path = tmp_path / "near_lamp.toml"
-    path.write_text(NEAR_LAMP, encoding="utf-8")
-    return path
 
 
 def _config(arena: str = "default", seed: int = 0) -> Config:
@@ -78,7 +52,7 @@ def test_spaces() -> None:
     assert KheperaEnv(obs="state").observation_space == gym.spaces.Discrete(162)
 
 
-def test_make_kwargs_reach_the_env_and_module_syntax_works(near_lamp: Path) -> None:
+def test_make_kwargs_reach_the_env_and_module_syntax_works(near_lamp: str) -> None:
     env = gym.make("khepera_rt.gym:khepera_rt/Khepera-v0", arena=str(near_lamp), obs="state")
     inner = env.unwrapped
     assert isinstance(inner, KheperaEnv)
@@ -161,7 +135,7 @@ def test_unseeded_reset_draws_the_run_seed_from_np_random() -> None:
 # --- episodes -------------------------------------------------------------------------------
 
 
-def test_goal_terminates_and_reset_puts_the_robot_back(near_lamp: Path) -> None:
+def test_goal_terminates_and_reset_puts_the_robot_back(near_lamp: str) -> None:
     env = gym.make(ENV_ID, arena=str(near_lamp))
     obs, info = env.reset(seed=0)
     start = env.unwrapped.firmware.robot.pose  # type: ignore[attr-defined]

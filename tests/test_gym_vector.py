@@ -4,8 +4,6 @@ and that robot i is the single env seeded s + i, step for step, across goals and
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -14,31 +12,6 @@ from gymnasium.vector import AutoresetMode
 
 from khepera_rt.gym import ENV_ID, MAX_EPISODE_STEPS, KheperaEnv, KheperaVectorEnv
 from khepera_rt.learn.encoding import TABLE1
-
-# test_gym.py's arena: the start 150 mm left of the lamp, facing it; forward reaches the goal
-# within a few ticks, so episodes end by a goal or by a short time limit
-NEAR_LAMP = """\
-name = "near_lamp"
-[boundary]
-points = [[0, 0], [480, 0], [480, 360], [0, 360], [0, 0]]
-[[obstacle]]
-name = "lamp stand"
-points = [[393, 273], [423, 273], [423, 303], [393, 303], [393, 273]]
-[lamp]
-position = [408, 288]
-[start]
-pose = [258, 288, 0]
-[goal]
-center = [408, 288]
-radius = 110
-"""
-
-
-@pytest.fixture
-def near_lamp(tmp_path: Path) -> str:
-    path = tmp_path / "near_lamp.toml"
-    path.write_text(NEAR_LAMP, encoding="utf-8")
-    return str(path)
 
 
 def _mostly_forward(seed: int, steps: int, n: int) -> np.ndarray:

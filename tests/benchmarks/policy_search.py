@@ -24,7 +24,6 @@ over the logits of ``p(a | s)`` for the 162 base states, scored by the paper's t
 from __future__ import annotations
 
 import argparse
-import math
 import statistics
 import time
 from collections.abc import Sequence
@@ -32,6 +31,7 @@ from typing import Any
 
 import numpy as np
 from _machine import cpu_model
+from policy_ceiling import _ci, y_of_state
 
 from khepera_rt.config import Config, with_overrides
 from khepera_rt.experiment import batched
@@ -147,15 +147,6 @@ def softmax(logits: np.ndarray) -> np.ndarray:
     return e / e.sum(axis=-1, keepdims=True)
 
 
-def y_of_state(state: int) -> list[int]:
-    """Table 1's interval vector of a base state."""
-    y = []
-    for n in (3, 3, 3, 3, 2):
-        y.append(state % n)
-        state //= n
-    return y
-
-
 def compare(
     arena: str, best: np.ndarray, runs: int, steps: int, sets: dict[str, str], tau: float
 ) -> None:
@@ -195,18 +186,12 @@ def compare(
     print()
     for s in np.argsort(-(v_pol / v_pol.sum() + v_ps / v_ps.sum()))[:14]:
         print(
-            f"{s:3d} {y_of_state(int(s))} | {v_pol[s] / v_pol.sum():.3f} "
+            f"{s:3d} {list(y_of_state(int(s)))} | {v_pol[s] / v_pol.sum():.3f} "
             f"{v_ps[s] / v_ps.sum():.3f} | "
             + " ".join(f"{x:.2f}" for x in best[s])
             + " | "
             + " ".join(f"{x:.2f}" for x in p[:, s].mean(axis=0))
         )
-
-
-def _ci(xs: list[float]) -> str:
-    m = statistics.mean(xs)
-    h = 1.96 * statistics.stdev(xs) / math.sqrt(len(xs)) if len(xs) > 1 else 0.0
-    return f"{m:+.1f} [{m - h:+.1f}, {m + h:+.1f}]"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -242,10 +227,11 @@ def main(argv: list[str] | None = None) -> int:
             f"# policy search, {args.arena}: mu loaded from {args.load} (no search); sets "
             f"{sets or 'none'} ({cpu_model()})"
         )
-    print(f"# policy search, {args.arena}, CEM {args.generations} x {args.population} "
-          f"(elite {args.elite}), {args.train_runs} runs x {args.train_steps} steps a "
-          f"candidate; sets {sets or 'none'} ({cpu_model()})")  # fmt: skip
-    print("generation | elite mean total | best total | mean of mu's goals a run | seconds")
+    else:
+        print(f"# policy search, {args.arena}, CEM {args.generations} x {args.population} "
+              f"(elite {args.elite}), {args.train_runs} runs x {args.train_steps} steps a "
+              f"candidate; sets {sets or 'none'} ({cpu_model()})")  # fmt: skip
+        print("generation | elite mean total | best total | mean of mu's goals a run | seconds")
     for g in range(0 if args.load else args.generations):
         logits = mu + sigma * rng.standard_normal((args.population, N_BASE, N_ACTIONS))
         tables = [softmax(x) for x in logits]
