@@ -211,6 +211,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--save", type=str, default=None, help="write mu (162 x 4) as .npy")
     parser.add_argument("--load", type=str, default=None, help="skip the search: mu from .npy")
     parser.add_argument(
+        "--hold-states",
+        default="",
+        metavar="S1,S2,...",
+        help="also run On-line PS started from the searched policy in these base states only",
+    )
+    parser.add_argument(
         "--compare",
         action="store_true",
         help="also print, for the most visited base states, the searched policy beside what "
@@ -291,6 +297,19 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"{method} started from the searched policy (w = w0 + tau ln(p / max p), p "
             f"floored at 0.01), learning on: total {_ci([r.total_reward for r in held])} "
+            f"({statistics.mean(r.goals for r in held):.2f} goals)"
+        )
+    if args.hold_states:
+        # only these base states start from the searched policy, the others at w0: is what
+        # PS lacks the behaviour in these states alone?
+        chosen = [int(x) for x in args.hold_states.split(",")]
+        start = np.full((N_BASE, N_ACTIONS), w0)
+        start[chosen] = (w0 + tau * np.log(p / p.max(axis=1, keepdims=True)))[chosen]
+        held, _ = run(args.arena, [None], args.runs, args.steps, seed=0, sets=sets,
+                      method="profit_sharing", hold=start)  # fmt: skip
+        print(
+            f"profit_sharing started from the searched policy in states {chosen} only (w0 "
+            f"elsewhere), learning on: total {_ci([r.total_reward for r in held])} "
             f"({statistics.mean(r.goals for r in held):.2f} goals)"
         )
     if args.compare:
