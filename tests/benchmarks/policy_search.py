@@ -17,8 +17,15 @@ over the logits of ``p(a | s)`` for the 162 base states, scored by the paper's t
   20 runs x 5000 steps: not used in training), with Random Search on the same seeds, and the
   bound of ``policy_ceiling.py`` is computed with this policy's ticks a goal: per run
   ``1 + (steps - T1) / g`` goals, ``T1`` Random's first goal, 0 for a run without one.
+* Then On-line PS and partition, started from that policy (``w = w0 + tau ln(p / max p)``),
+  learning on; ``--hold-states S1,S2`` also starts PS from it in those base states only;
+  ``--compare`` prints where the policy and PS from w0 spend their ticks, what each does
+  there, and what each action earned on the tick after it.  ``--save`` / ``--load`` keep
+  ``mu`` as a .npy file, so the comparisons can be rerun without the search.
 
     cd tests/benchmarks && ../../.venv/bin/python policy_search.py --arena default
+    cd tests/benchmarks && ../../.venv/bin/python policy_search.py \
+        --load ../../docs/results/ceiling/search_default_mu.npy --hold-states 0,81 --compare
 """
 
 from __future__ import annotations
