@@ -17,7 +17,17 @@ experiment's fast loop and seeds, and reports per run and on average:
   ``"onset"`` obstacle reading does not penalise after the contact's first tick);
 * where the credit goes (learning methods): the weight change ``r * e`` that each kind of
   reward (goal, obstacle, turning) gave the four actions of states 0 and 81, a run on average,
-  and its share of all that kind's credit.
+  and its share of all that kind's credit;
+* how sparse the learning signals are: contact onsets (a tick whose reading reaches the
+  contact level after one that did not) against the obstacle penalties actually given (the
+  ``"onset"`` reading re-arms only once the robot is clear), turning penalties, and the
+  non-zero rewards before the first goal;
+* how each goal was entered: the move that collected it (forward or backward: the default
+  ``goal_reached_by = "move"``) and whether the reading was already in the goal area before
+  that move (then a turn, or the noise, brought it in and the move only collected it);
+* what the first goal teaches (learning methods): the rules whose credit from that one goal is
+  at least ``tau * ln 10`` (each now at least 10 times as likely as an untouched rule of its
+  state, Eq. 1), in how many states, and which action of state 81 it credited most.
 
 It never changes what it measures: the loop, the learner and the seeds are the experiment's.
 
@@ -29,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import math
 import statistics
 import sys
 from collections import Counter, deque
@@ -60,6 +71,8 @@ LAMP_AHEAD, LAMP_NOT_AHEAD = 0, 81
 """Table 1 states with every proximity pair below 400: y = [0, 0, 0, 0, y5]."""
 NEAR_EDGE = 400
 """Table 1's first proximity interval edge."""
+N_BASE_STATES = 162
+"""Table 1's states: the first goal's lesson is counted over these (parted states follow)."""
 
 
 async def _diagnose(spec: experiment.RunSpec) -> dict[str, Any]:
@@ -91,6 +104,43 @@ async def _diagnose(spec: experiment.RunSpec) -> dict[str, Any]:
         credit_ps(reward)
 
     ps.credit = credit  # type: ignore[method-assign]
+    signals: Counter[str] = Counter()
+    first_lesson: dict[str, Any] = {}
+    lock_in = config.learner.tau * math.log(10.0)
+    detector = loop.detector
+    assess = detector.assess
+    was_contact = [False]
+    was_in_goal = [False]
+    entries: Counter[str] = Counter()
+    goal_max = config.reward.goal_light_max
+
+    def assess_counted(readings: Any, last_action: Any) -> Any:
+        outcome = assess(readings, last_action)
+        if outcome.collision and not was_contact[0]:
+            signals["onsets"] += 1
+        was_contact[0] = bool(outcome.collision)
+        if outcome.kind == "obstacle":
+            signals["obstacle"] += 1
+        elif outcome.kind == "turning":
+            signals["turning"] += 1
+        if outcome.reward != 0.0 and first_goal < 0 and not outcome.goal:
+            signals["before_first_goal"] += 1
+        if outcome.goal and last_action is not None:
+            name = ACTION_NAMES[last_action]
+            entries[name] += 1
+            entries[f"{name}_already_in"] += was_in_goal[0]
+        was_in_goal[0] = _goal_reading(config, readings.light) <= goal_max
+        if outcome.goal and not first_lesson and config.learner.method != "random":
+            gain = outcome.reward * ps.trace[:N_BASE_STATES]
+            locked = gain >= lock_in
+            first_lesson["lock_in"] = lock_in
+            first_lesson["rules"] = int(locked.sum())
+            first_lesson["states"] = int(locked.any(axis=1).sum())
+            row = gain[LAMP_NOT_AHEAD]
+            first_lesson["best_81"] = int(row.argmax()) if row.max() > 0 else -1
+        return outcome
+
+    detector.assess = assess_counted  # type: ignore[method-assign]
     counts: Counter[str] = Counter()
     goal_rules: Counter[str] = Counter()
     goals_seen = 0
@@ -165,7 +215,18 @@ async def _diagnose(spec: experiment.RunSpec) -> dict[str, Any]:
         "early": early,
         "credit": {k: v.tolist() for k, v in credit_by_kind.items()},
         "credit_total": credit_total,
+        "signals": dict(signals),
+        "first_lesson": first_lesson,
+        "entries": dict(entries),
     }
+
+
+def _goal_reading(config: Config, light: Any) -> float:
+    """The goal rule's combined light reading (as :class:`khepera_rt.task.RewardDetector`)."""
+    values = [light[i] for i in config.reward.goal_light_sensors]
+    if config.reward.goal_light_combine == "min":
+        return float(min(values))
+    return float(sum(values) / len(values))
 
 
 def _lamp_ahead_at_some_heading(robot: Any, _: int) -> bool:
@@ -282,6 +343,35 @@ def main(argv: list[str] | None = None) -> int:
                 f"last 1000 ticks {statistics.mean(c for c, _ in pre):.1f}, P(forward | 81) "
                 f"{statistics.mean(p for _, p in pre):.2f}"
             )
+
+    def per_run(key: str) -> float:
+        return statistics.mean(r["signals"].get(key, 0) for r in rows)
+
+    print(
+        f"signals a run: contact onsets {per_run('onsets'):.1f}, obstacle penalties given "
+        f"{per_run('obstacle'):.1f}, turning penalties {per_run('turning'):.1f}; non-zero "
+        f"rewards before the first goal {per_run('before_first_goal'):.1f}"
+    )
+    entry = Counter[str]()
+    for r in rows:
+        entry.update(r["entries"])
+    moves = "; ".join(
+        f"{name} {entry[name]} (reading already in the area before it: "
+        f"{entry[name + '_already_in']})"
+        for name in ACTION_NAMES
+        if entry[name]
+    )
+    print(f"goals collected by: {moves or 'none'}")
+    lessons = [r["first_lesson"] for r in rows if r["first_lesson"]]
+    if lessons:
+        best = Counter(ACTION_NAMES[x["best_81"]] if x["best_81"] >= 0 else "none" for x in lessons)
+        rules_locked = statistics.mean(x["rules"] for x in lessons)
+        states_locked = statistics.mean(x["states"] for x in lessons)
+        print(
+            f"the first goal ({len(lessons)} runs): rules credited >= tau ln 10 "
+            f"(+{lessons[0]['lock_in']:.1f}) {rules_locked:.1f} a run, in {states_locked:.1f} "
+            f"states; the action of state 81 it credited most: {dict(best.most_common())}"
+        )
     shares = ", ".join(f"{k} {v / max(total_goals, 1):.0%}" for k, v in rules.most_common(8))
     print(f"rules that reached the goal (base state:action, share of goals): {shares}")
     if args.method != "random":
@@ -291,8 +381,10 @@ def main(argv: list[str] | None = None) -> int:
             per = np.mean([r["credit"][kind] for r in rows], axis=0)
             total = statistics.mean(r["credit_total"][kind] for r in rows)
             share = per.sum() / total if total else 0.0
-            print(f"  {kind:8s} all states {total:+8.1f}; state 0 {_fmt_w(per[0])}; state 81 "
-                  f"{_fmt_w(per[1])} (0 and 81: {share:.0%} of it)")
+            print(
+                f"  {kind:8s} all states {total:+8.1f}; state 0 {_fmt_w(per[0])}; state 81 "
+                f"{_fmt_w(per[1])} (0 and 81: {share:.0%} of it)"
+            )
     return 0
 
 

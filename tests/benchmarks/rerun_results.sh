@@ -25,6 +25,7 @@ run() {  # run OUT ARGS...: one experiment into OUT, replacing what was there
 
 run $R/default
 run $R/default_long --steps 20000 --runs 10 --methods profit_sharing,partition
+run $R/default_100k --no-plots --steps 100000 --runs 10
 run $R/aliased --arena aliased
 run $R/open --arena open
 run $R/open_long --arena open --steps 20000 --runs 10 --methods random,profit_sharing
@@ -36,6 +37,10 @@ run $R/rooms/wall_long --arena $ROOMS/wall.toml --steps 20000 --runs 10 \
 run $R/sweep_vigilance --sweep learner.vigilance=1,2,3,4,5 --methods profit_sharing,partition
 for h in 20 35; do
     run $R/sensitivity/obstacle_height_$h --arena $R/sensitivity/default_h$h.toml
+done
+for feature in anyheading nobar noblock; do
+    run $R/sensitivity/features/$feature --no-plots \
+        --arena $R/sensitivity/features/default_$feature.toml
 done
 
 # The learner's options and the reward readings, the default first.
@@ -53,6 +58,7 @@ sweep reward_obstacle_rule reward.obstacle_rule=onset,tick
 sweep reward_turn_rule reward.turn_rule=either,same_direction
 sweep reward_goal_reached_by reward.goal_reached_by=move,any_action
 run $R/options/backward_speed_8 --no-plots --set actions.backward_speed=8
+run $R/options/turn_speed_16 --no-plots --set actions.turn_speed=16
 run $R/options/goal_front_pair_mean --no-plots --set reward.goal_light_combine=mean \
     --set "reward.goal_light_sensors=[2,3]"
 run $R/options/open_no_obstacle_penalty --no-plots --arena open --set reward.obstacle_penalty=0
