@@ -42,6 +42,10 @@ for feature in anyheading nobar noblock; do
     run $R/sensitivity/features/$feature --no-plots \
         --arena $R/sensitivity/features/default_$feature.toml
 done
+for room in $R/sensitivity/block_shift/default_*.toml; do
+    name=$(basename "$room" .toml)
+    run $R/sensitivity/block_shift/${name#default_} --no-plots --arena "$room"
+done
 
 # The learner's options and the reward readings, the default first.
 sweep() {  # sweep NAME FIELD=V1,V2,...
