@@ -5,11 +5,9 @@ the end of each run: the parted states a run, the share of ticks spent in a part
 many parted states have a different most likely action (Eq. 1) from the base state they were
 parted from, their median number of entries, the base states parted most often, and the share
 of parted states whose base state has a sensor group at 800 or more (Table 1's y = 2: near
-contact):
+contact).  From the repository's root (``--arena`` paths are relative to it):
 
-    cd docs/results/ceiling/probes
-    ../../../../.venv/bin/python parted_states.py --arena default
-    ../../../../.venv/bin/python parted_states.py --arena open
+    .venv/bin/python docs/results/ceiling/probes/parted_states.py --arena open
 """
 
 from __future__ import annotations

@@ -7,11 +7,11 @@ keeps PS from learning: it makes the reverse as fast as forward (``--set
 actions.backward_speed=8``) and turns each turn into a pivot about the inner wheel (outer wheel
 at ``turn_speed``, inner wheel stopped: ``D,8,0`` / ``D,0,8``), whose centre moves 3.2 mm a
 turn, so the walk drifts forward again.  It patches ``khepera_rt.client.action_speeds``, the
-one action table the runtime reads, and runs the experiment's loop and seeds:
+one action table the runtime reads, and runs the experiment's loop and seeds.  From the
+repository's root (``--arena`` paths are relative to it):
 
-    cd docs/results/ceiling/probes
-    ../../../../.venv/bin/python pivot_turns.py --method random --set actions.backward_speed=8
-    ../../../../.venv/bin/python pivot_turns.py --method partition --set actions.backward_speed=8
+    .venv/bin/python docs/results/ceiling/probes/pivot_turns.py \
+        --method random --set actions.backward_speed=8
 
 ``--turns spin`` runs the unpatched turns, for comparison.  The route of fact (a) is not
 measured here: ``khepera_rt.sim.route`` models turns on the spot.

@@ -6,11 +6,9 @@ often that matters: on every tick whose action was a move (forward or backward) 
 is within 1 mm of a wall, the angle between the direction of the move and the wall's inward
 normal at the nearest point (0 = head-on, 90 = along the wall), or "away or along" when the
 move does not drive into the wall at all.  It runs the experiment's loop and seeds and
-changes nothing:
+changes nothing.  From the repository's root:
 
-    cd docs/results/ceiling/probes
-    ../../../../.venv/bin/python wall_incidence.py --method random
-    ../../../../.venv/bin/python wall_incidence.py --method profit_sharing
+    .venv/bin/python docs/results/ceiling/probes/wall_incidence.py --method random
 """
 
 from __future__ import annotations
