@@ -31,15 +31,18 @@ REPO = Path(__file__).resolve().parent.parent
 KHEPERA_RT = [sys.executable, "-m", "khepera_rt.cli"]
 
 
-def wait_until(cond: Callable[[], bool], timeout: float, what: str, *procs: Any) -> None:
+def wait_until(
+    cond: Callable[[], bool], timeout: float, what: str, *procs: Any, logs: tuple[Path, ...] = ()
+) -> None:
     """Poll ``cond`` every 50 ms for at most ``timeout`` s; fail naming ``what``, or a
-    process of ``procs`` that exited meanwhile."""
+    process of ``procs`` that exited meanwhile, with the end of each of ``logs``."""
     deadline = time.monotonic() + timeout
     while not cond():
         for p in procs:
             assert p.poll() is None, f"{p.args} exited {p.returncode} while waiting for {what}"
         if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+            tails = "".join(f"\n--- {log}:\n{log.read_text()[-2000:]}" for log in logs)
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}{tails}")
         time.sleep(0.05)
 
 
@@ -171,10 +174,11 @@ def test_a_robot_ticks_on_while_its_router_is_away_and_publishes_again(tmp_path:
         procs[0] = start_router(endpoint, tmp_path / "router2.log")
 
         wait_until(lambda: len([s for s in states.of("r1") if s > before]) >= 5, 30,
-                   "5 states through the restarted router", serve)  # fmt: skip
+                   "5 states through the restarted router", serve,
+                   logs=(tmp_path / "router2.log", tmp_path / "serve.log"))  # fmt: skip
         after = min(s for s in states.of("r1") if s > before)
         # serve ticked while no router existed: the first step published again is further on
-        assert after > before + 1, (before, after)
+        assert after > before + 1, (before, after, (tmp_path / "serve.log").read_text()[-2000:])
 
         def alive() -> bool:
             replies = session.liveliness().get("khepera/r1/alive", timeout=2)
@@ -185,10 +189,13 @@ def test_a_robot_ticks_on_while_its_router_is_away_and_publishes_again(tmp_path:
         serve.send_signal(signal.SIGINT)
         assert serve.wait(30) == 0, (tmp_path / "serve.log").read_text()
         result = json.loads(summary.read_text())
-        assert result["motors_stopped"] is True
-        assert result["stop_reason"] == "SIGINT"
-        assert result["link_faults"] == 0
-        assert result["steps"] >= states.last("r1")
+        # on a failure, say what serve saw: its summary and its log (a link fault names its
+        # kind there)
+        seen = (result, (tmp_path / "serve.log").read_text()[-4000:])
+        assert result["motors_stopped"] is True, seen
+        assert result["stop_reason"] == "SIGINT", seen
+        assert result["link_faults"] == 0, seen
+        assert result["steps"] >= states.last("r1"), seen
     finally:
         if session is not None:
             session.close()
