@@ -7,6 +7,7 @@ so parallel test runs and a serve running on the machine do not collide).
 
 from __future__ import annotations
 
+import signal
 import socket
 import sys
 from collections.abc import Iterator
@@ -18,6 +19,14 @@ from khepera_rt.config import BusConfig
 
 REPO = Path(__file__).resolve().parent.parent
 PYTHON = sys.executable
+
+# A suite started with SIGINT ignored (under nohup, or as a background job of a
+# non-interactive shell) passes that on to every process it starts, and then the Ctrl-C tests'
+# children ignore the SIGINT they are sent: 5 such tests failed that way.  A handler, unlike
+# SIG_IGN, is not inherited across exec, so with one here (in every xdist worker too, which
+# loads this file) the children start with the default disposition, as from a terminal.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def free_port() -> int:
