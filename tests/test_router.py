@@ -189,13 +189,19 @@ def test_a_robot_ticks_on_while_its_router_is_away_and_publishes_again(tmp_path:
         serve.send_signal(signal.SIGINT)
         assert serve.wait(30) == 0, (tmp_path / "serve.log").read_text()
         result = json.loads(summary.read_text())
-        # on a failure, say what serve saw: its summary and its log (a link fault names its
-        # kind there)
-        seen = (result, (tmp_path / "serve.log").read_text()[-4000:])
+        # on a failure, say what serve saw: its summary and its log
+        log = (tmp_path / "serve.log").read_text()
+        seen = (result, log[-4000:])
         assert result["motors_stopped"] is True, seen
         assert result["stop_reason"] == "SIGINT", seen
-        assert result["link_faults"] == 0, seen
         assert result["steps"] >= states.last("r1"), seen
+        # The serial link is not what this test is about, and it must not be asserted free of
+        # faults: the simulated robot is another real-time process, and on a loaded machine (CI
+        # runs four test workers on two cores) it can miss the 50 ms reply deadline once.  That
+        # happened here in 2 of about 20 suite runs ("no reply to N, O within 50 ms", regained
+        # on the next tick, tick lateness never above 12 ms).  What must hold is that serve
+        # got every lost link back and kept ticking (the stop itself may land on a lost tick).
+        assert 0 <= log.count("link lost") - log.count("link regained") <= 1, seen
     finally:
         if session is not None:
             session.close()
