@@ -132,6 +132,15 @@ class RewardDetector:
         """Consecutive turn actions so far (in one direction with the same_direction rule)."""
         return self._turn_run
 
+    def goal_light(self, light: Sequence[float]) -> float:
+        """The goal rule's light reading: the ``goal_light_sensors`` of ``light`` (8 readings,
+        lower is brighter) combined by ``goal_light_combine``; the goal needs it at or below
+        ``goal_light_max``.  The one place that combination is made
+        (:func:`khepera_rt.sim.route.shortest_route` reads it here too)."""
+        # all 8 sensors (the default): the readings themselves, without a copy
+        values = light if self._goal_all else [light[i] for i in self._goal_sensors]
+        return min(values) if self._goal_min else sum(values) / len(values)
+
     def assess(self, readings: Readings, last_action: int | None) -> Outcome:
         """The reward of ``last_action`` given the ``readings`` taken after it."""
         if last_action is not None and not 0 <= last_action < N_ACTIONS:
@@ -146,12 +155,7 @@ class RewardDetector:
         else:
             self._turn_run = 0
             self._turn_action = -1
-        # all 8 sensors (the default): the readings themselves, without a copy
-        light = (
-            readings.light if self._goal_all else [readings.light[i] for i in self._goal_sensors]
-        )
-        bright = min(light) if self._goal_min else sum(light) / len(light)
-        goal = bright <= cfg.goal_light_max
+        goal = self.goal_light(readings.light) <= cfg.goal_light_max
         if self._goal_by_move and last_action not in MOVE_ACTIONS:
             # a turn on the spot (or no action) reaches no area: the next move may
             goal = False

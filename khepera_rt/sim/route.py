@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from khepera_rt.config import ActionConfig, RewardConfig
 from khepera_rt.sim.arena import Arena
 from khepera_rt.sim.robot import MM_PER_PULSE, WHEEL_BASE_MM, SimulatedKhepera
+from khepera_rt.task import RewardDetector
 
 _SUBSTEPS_PER_ACTION = 10
 """0.1 s of 10 ms sub-steps: one action at the paper's pace."""
@@ -63,8 +64,7 @@ def shortest_route(
     """Breadth-first search from ``start`` (x mm, y mm, heading deg) to the goal rule."""
     fwd, back, turn = action_motion(actions)
     robot = SimulatedKhepera(arena, noise=False)
-    sensors = list(reward.goal_light_sensors)
-    use_min = reward.goal_light_combine == "min"
+    goal_light = RewardDetector(reward).goal_light
     limit = reward.goal_light_max
     two_pi = 2.0 * math.pi
     half_turn = turn / 2.0
@@ -78,9 +78,7 @@ def shortest_route(
         if math.hypot(x - lx, y - ly) > reach:
             return False
         _, light = robot._model(x, y, th)
-        vals = [float(light[i]) for i in sensors]
-        value = min(vals) if use_min else sum(vals) / len(vals)
-        return value <= limit
+        return bool(goal_light(light.tolist()) <= limit)
 
     def key(x: float, y: float, th: float) -> tuple[int, int, int]:
         return (round(x / cell_mm), round(y / cell_mm), round((th % two_pi) / half_turn))

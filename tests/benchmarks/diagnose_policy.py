@@ -129,7 +129,7 @@ async def _diagnose(spec: experiment.RunSpec) -> dict[str, Any]:
             name = ACTION_NAMES[last_action]
             entries[name] += 1
             entries[f"{name}_already_in"] += was_in_goal[0]
-        was_in_goal[0] = _goal_reading(config, readings.light) <= goal_max
+        was_in_goal[0] = detector.goal_light(readings.light) <= goal_max
         if outcome.goal and not first_lesson and config.learner.method != "random":
             gain = outcome.reward * ps.trace[:N_BASE_STATES]
             locked = gain >= lock_in
@@ -219,14 +219,6 @@ async def _diagnose(spec: experiment.RunSpec) -> dict[str, Any]:
         "first_lesson": first_lesson,
         "entries": dict(entries),
     }
-
-
-def _goal_reading(config: Config, light: Any) -> float:
-    """The goal rule's combined light reading (as :class:`khepera_rt.task.RewardDetector`)."""
-    values = [light[i] for i in config.reward.goal_light_sensors]
-    if config.reward.goal_light_combine == "min":
-        return float(min(values))
-    return float(sum(values) / len(values))
 
 
 def _lamp_ahead_at_some_heading(robot: Any, _: int) -> bool:

@@ -21,6 +21,7 @@ from typing import Any
 
 import msgspec
 import numpy as np
+from _scaffold import add_run_flags, run_specs
 
 from khepera_rt import experiment
 from khepera_rt.config import Config
@@ -72,15 +73,9 @@ def _run(spec: experiment.RunSpec) -> dict[str, Any]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--arena", default=None)
-    parser.add_argument("--runs", type=int, default=20)
-    parser.add_argument("--steps", type=int, default=5000)
+    add_run_flags(parser)
     args = parser.parse_args()
-    exp_parser = argparse.ArgumentParser()
-    experiment.add_arguments(exp_parser)
-    argv = ["--runs", str(args.runs), "--steps", str(args.steps), "--methods", "partition"]
-    argv += ["--arena", args.arena] if args.arena else []
-    specs = experiment.make_specs(experiment.build_spec(exp_parser.parse_args(argv)))
+    specs = run_specs(args, method="partition")
     with ProcessPoolExecutor(2) as pool:
         rows = list(pool.map(_run, specs))
     parents = Counter[int]()

@@ -27,6 +27,7 @@ from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 import msgspec
+from _scaffold import add_run_flags, run_specs
 
 import khepera_rt.client as client
 from khepera_rt import experiment
@@ -72,19 +73,9 @@ def _run(args: tuple[experiment.RunSpec, str]) -> dict[str, Any]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--turns", choices=["pivot", "spin"], default="pivot")
-    parser.add_argument("--method", default="profit_sharing")
-    parser.add_argument("--arena", default=None)
-    parser.add_argument("--runs", type=int, default=20)
-    parser.add_argument("--steps", type=int, default=5000)
-    parser.add_argument("--set", action="append", default=[])
+    add_run_flags(parser, method="profit_sharing")
     args = parser.parse_args()
-    exp_parser = argparse.ArgumentParser()
-    experiment.add_arguments(exp_parser)
-    argv = ["--runs", str(args.runs), "--steps", str(args.steps), "--methods", args.method]
-    argv += ["--arena", args.arena] if args.arena else []
-    for item in args.set:
-        argv += ["--set", item]
-    specs = experiment.make_specs(experiment.build_spec(exp_parser.parse_args(argv)))
+    specs = run_specs(args)
     with ProcessPoolExecutor(2) as pool:
         rows = list(pool.map(_run, [(spec, args.turns) for spec in specs]))
     totals = [r["total"] for r in rows]

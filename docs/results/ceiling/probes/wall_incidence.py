@@ -22,6 +22,7 @@ from typing import Any
 
 import msgspec
 import numpy as np
+from _scaffold import add_run_flags, run_specs
 
 from khepera_rt import experiment
 from khepera_rt.config import Config
@@ -83,16 +84,9 @@ def _run(spec: experiment.RunSpec) -> Counter[str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--method", default="random")
-    parser.add_argument("--arena", default=None)
-    parser.add_argument("--runs", type=int, default=20)
-    parser.add_argument("--steps", type=int, default=5000)
+    add_run_flags(parser, method="random")
     args = parser.parse_args()
-    exp_parser = argparse.ArgumentParser()
-    experiment.add_arguments(exp_parser)
-    argv = ["--runs", str(args.runs), "--steps", str(args.steps), "--methods", args.method]
-    argv += ["--arena", args.arena] if args.arena else []
-    specs = experiment.make_specs(experiment.build_spec(exp_parser.parse_args(argv)))
+    specs = run_specs(args)
     total: Counter[str] = Counter()
     with ProcessPoolExecutor(2) as pool:
         for bins in pool.map(_run, specs):
