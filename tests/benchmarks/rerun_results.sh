@@ -5,7 +5,7 @@
 # passes 1-4, diagnosis/, ceiling/probes/) are not rerun here; their commands in
 # docs/results/README.md name those readings.
 #
-#     tests/benchmarks/rerun_results.sh            # everything (about 10 minutes on 2 cores)
+#     tests/benchmarks/rerun_results.sh            # everything (about 35 minutes on 2 cores)
 #     tests/benchmarks/rerun_results.sh default    # only the folders whose path contains "default"
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -72,4 +72,35 @@ if [[ -z $only || ceiling == *$only* ]]; then
     (cd tests/benchmarks && ../../.venv/bin/python policy_ceiling.py \
         --arena default,aliased,open,../../$ROOMS/wall.toml,../../$ROOMS/pillars.toml,../../$ROOMS/corner.toml \
         > ../../$R/ceiling/ceiling.txt)
+fi
+
+# The family of Fig. 3-like rooms (docs/results/README.md, section 12): draws and calibrates
+# its rooms on facts (a) and (b), runs the learners in those that meet both, then reruns the
+# same rooms at 20,000 steps (about 7 minutes, most of it the route searches).
+if [[ -z $only || room_family == *$only* ]]; then
+    echo "== $R/room_family" >&2
+    rm -rf $R/room_family
+    .venv/bin/python tests/benchmarks/room_family.py --out $R/room_family > /dev/null
+    .venv/bin/python tests/benchmarks/room_family.py --from $R/room_family --steps 20000 \
+        --runs 10 --out $R/room_family/steps_20000 > /dev/null
+    for g in 125 150 200; do
+        .venv/bin/python tests/benchmarks/room_family.py --random-only \
+            --set reward.goal_light_max=$g --out $R/room_family/calibration_goal_light/g$g \
+            > /dev/null
+    done
+    mkdir -p $R/room_family/diagnosis
+    for n in 001 009 012 018; do
+        (cd tests/benchmarks && ../../.venv/bin/python diagnose_policy.py --runs 10 \
+            --steps 20000 --arena ../../$R/room_family/rooms/family-$n.toml \
+            --method profit_sharing > ../../$R/room_family/diagnosis/family-${n}_profit_sharing_20k.txt)
+    done
+    .venv/bin/python tests/benchmarks/random_vs_ps.py > $R/room_family/random_vs_ps.txt
+fi
+if [[ -z $only || goal_by_pose == *$only* ]]; then
+    echo "== $R/ceiling/probes/goal_by_pose.txt" >&2
+    for a in default open $ROOMS/wall.toml $R/room_family/rooms/*.toml; do
+        for g in light pose; do
+            .venv/bin/python $R/ceiling/probes/goal_by_pose.py --goal $g --arena $a
+        done
+    done > $R/ceiling/probes/goal_by_pose.txt 2>&1
 fi
