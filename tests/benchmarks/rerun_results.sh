@@ -83,7 +83,7 @@ if [[ -z $only || room_family == *$only* ]]; then
     .venv/bin/python tests/benchmarks/room_family.py --out $R/room_family > /dev/null
     .venv/bin/python tests/benchmarks/room_family.py --from $R/room_family --steps 20000 \
         --runs 10 --out $R/room_family/steps_20000 > /dev/null
-    for g in 125 150 200; do
+    for g in 125 150 200 250; do
         .venv/bin/python tests/benchmarks/room_family.py --random-only \
             --set reward.goal_light_max=$g --out $R/room_family/calibration_goal_light/g$g \
             > /dev/null
