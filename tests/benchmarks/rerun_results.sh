@@ -88,6 +88,11 @@ if [[ -z $only || room_family == *$only* ]]; then
             --set reward.goal_light_max=$g --out $R/room_family/calibration_goal_light/g$g \
             > /dev/null
     done
+    for v in 1:100 3:100 1:150; do
+        .venv/bin/python tests/benchmarks/room_family.py --random-only \
+            --set actions.backward_speed=${v%%:*} --set reward.goal_light_max=${v##*:} \
+            --out $R/room_family/calibration_motion/b${v%%:*}_g${v##*:} > /dev/null
+    done
     mkdir -p $R/room_family/diagnosis
     for n in 001 009 012 018; do
         (cd tests/benchmarks && ../../.venv/bin/python diagnose_policy.py --runs 10 \
