@@ -33,18 +33,36 @@ def _rect(obstacle: dict) -> tuple[float, float, float, float]:
     return min(xs), min(ys), max(xs), max(ys)
 
 
+def _point_segment(p: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    t = max(0.0, min(1.0, ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / (dx * dx + dy * dy)))
+    return math.hypot(p[0] - a[0] - t * dx, p[1] - a[1] - t * dy)
+
+
 def _segment_rect_distance(
     a: tuple[float, float], b: tuple[float, float], r: tuple[float, float, float, float]
 ) -> float:
-    """Distance from segment a-b to an axis-aligned rectangle (0 if they meet), sampled finely."""
-    best = math.inf
-    for k in range(2001):
-        t = k / 2000
-        x, y = a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])
-        dx = max(r[0] - x, 0.0, x - r[2])
-        dy = max(r[1] - y, 0.0, y - r[3])
-        best = min(best, math.hypot(dx, dy))
-    return best
+    """Exact distance from segment a-b to an axis-aligned rectangle (0 if they meet)."""
+    x0, y0, x1, y1 = r
+
+    def inside(p: tuple[float, float]) -> bool:
+        return x0 <= p[0] <= x1 and y0 <= p[1] <= y1
+
+    corners = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+    sides = list(zip(corners, corners[1:] + corners[:1], strict=True))
+
+    def crosses(c: tuple[float, float], d: tuple[float, float]) -> bool:
+        def orient(p: tuple[float, float], q: tuple[float, float], s: tuple[float, float]) -> float:
+            return (q[0] - p[0]) * (s[1] - p[1]) - (q[1] - p[1]) * (s[0] - p[0])
+
+        return (orient(a, b, c) * orient(a, b, d) <= 0) and (orient(c, d, a) * orient(c, d, b) <= 0)
+
+    if inside(a) or inside(b) or any(crosses(c, d) for c, d in sides):
+        return 0.0
+    return min(
+        [_point_segment(c, a, b) for c in corners]
+        + [_point_segment(p, c, d) for p in (a, b) for c, d in sides]
+    )
 
 
 def test_the_same_seed_draws_the_same_room_and_others_differ() -> None:

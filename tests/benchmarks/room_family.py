@@ -1,7 +1,7 @@
 """A family of Fig. 3-like rooms, calibrated on the paper's facts alone, and what PS does in them.
 
 The default room is one hand-drawn reading of Fig. 3.  Section 11.4 of docs/results/README.md
-found that the layout decides whether On-line PS learns (the same block moved 80 mm across
+suggested that the layout decides whether On-line PS learns (the same block moved 80 mm across
 the start-lamp line: 0.95 goals a run against 8.30), and the paper tells nothing of its layout
 beyond "obstacles in the way" and facts (a) and (b).  So one room answers little.  This script
 draws many rooms from one PS-blind description of Fig. 3's character, calibrates each on the
@@ -203,7 +203,6 @@ def routes(pool: Any, path: str, quick: bool) -> list[int]:
 def calibrate_scale(pool: Any, room: dict[str, Any], folder: Path) -> tuple[float, list[int]]:
     """Scale the room until its median route is in ROUTE_OK (fact a); at most four rounds."""
     s = 1.0
-    route: list[int] = []
     for _ in range(4):
         path = folder / f"{room['name']}.toml"
         path.write_text(to_toml(scaled(room, s) | {"name": room["name"]}))
@@ -349,7 +348,7 @@ def draw_and_calibrate(args: argparse.Namespace) -> list[dict[str, Any]]:
     folder = args.out / "rooms"
     folder.mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, Any]] = []
-    with Pool(2) as pool:
+    with Pool() as pool:  # the route searches, one start pose a process
         for seed in range(args.max_draws):
             if sum(r.get("meets_a", False) and r["meets_b"] for r in rows) >= args.rooms:
                 break
