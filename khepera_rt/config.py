@@ -185,16 +185,18 @@ class ActionConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     backward_speed: Annotated[
         int,
         _doc(
-            "Both wheels for 'backward' (sent negated), pulses per 10 ms.  2, a quarter of the "
-            "forward speed (1.6 mm a 0.1 s action), is calibrated on the paper's Random Search "
-            "(+140 at 5000 steps, seldom reaching the goal) with its room's ~60-step route: at "
-            "8 a random walk of the four actions has no drift, seldom comes near the lamp in "
-            "such a room (0.1-0.2 goals a run) and totals about 0 "
-            "(docs/results/calibration).",
+            "Both wheels for 'backward' (sent negated), pulses per 10 ms.  1, an eighth of the "
+            "forward speed (0.8 mm a 0.1 s action), is calibrated with goal_light_max on the "
+            "paper's Random Search (+140 at 5000 steps, seldom reaching the goal) over a "
+            "family of 16 Fig. 3-like rooms each scaled to a ~60-step route: with 150 it gives "
+            "Random's median +132.8 (1.15 goals), the nearest to +140 of the pairs tried "
+            "(2 with 100: +66.0; docs/results/room_family/calibration_motion).  At 8 a random "
+            "walk of the four actions has no drift, seldom comes near the lamp in such a room "
+            "(0.1-0.2 goals a run) and totals about 0 (docs/results/calibration).",
             ge=1,
             le=127,
         ),
-    ] = 2
+    ] = 1
     turn_speed: Annotated[
         int,
         _doc(
@@ -273,12 +275,15 @@ class RewardConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
         int,
         _doc(
             "Goal: the goal_light_sensors' reading, combined by goal_light_combine (default: "
-            "the brightest of all 8), at or below this (lower is brighter; about 100 at 100 mm "
-            "facing a 50 W lamp), light units 0..512.",
+            "the brightest of all 8), at or below this (lower is brighter; 150 is read within "
+            "about 134 mm facing a 50 W lamp, 100 within 101 mm), light units 0..512.  150 is "
+            "calibrated with actions.backward_speed on Random Search alone over the room "
+            "family (docs/results/room_family/calibration_motion); alone, a larger area "
+            "raises the family's Random only to about +110 (calibration_goal_light).",
             ge=0,
             le=512,
         ),
-    ] = 100
+    ] = 150
     goal_light_sensors: Annotated[
         tuple[Annotated[int, msgspec.Meta(ge=0, le=7)], ...],
         _doc(
@@ -338,7 +343,7 @@ class RewardConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
             "4518 ticks a run in runs of 20 or more turns, and one partition run turned back "
             "and forth within 2 mm for its last 11,000 ticks ('either': 20 ticks a run).  "
             "Random Search keeps fact (b) under both: +93.8 / +133.6 at 5000 steps in the "
-            "default room (docs/results/README.md, section 8)."
+            "default room of the previous calibration (docs/results/README.md, section 8)."
         ),
     ] = "either"
     goal_light_combine: Annotated[
@@ -360,7 +365,7 @@ class RewardConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
             "goals in the default room were reached by a turn or a reverse, and a goal reached "
             "by a turn gives that turn +200 in the lamp-ahead state, so the robot learns to "
             "turn away from the lamp it sees; Random Search's goals are the same under both "
-            "(0.90 a run; docs/results/README.md, section 6)."
+            "(0.90 a run under the previous calibration; docs/results/README.md, section 6)."
         ),
     ] = "move"
 

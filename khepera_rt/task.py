@@ -10,10 +10,11 @@ are the ones calibrated on the paper's Random Search, ``docs/results/calibration
 * **goal** (``goal_reward``, +200), "reaches the goal area": the ``goal_light_sensors``
   (default all 8) combined by ``goal_light_combine`` - ``"min"`` (default: the brightest
   sensor, so the robot is near the lamp whatever its heading) or ``"mean"`` (with sensors 2
-  and 3: the robot faces the lamp) - read at or below ``goal_light_max`` (default 100; lower
-  is brighter, about 100 at 100 mm facing a 50 W lamp).  ``goal_reached_by``: ``"move"``
-  (default): only a forward or backward action reaches the goal (a turn on the spot changes
-  which sensor faces the lamp, not where the robot is), or ``"any_action"``.  The episode ends.
+  and 3: the robot faces the lamp) - read at or below ``goal_light_max`` (default 150; lower
+  is brighter: 150 within about 134 mm facing a 50 W lamp, 100 within 101 mm).
+  ``goal_reached_by``: ``"move"`` (default): only a forward or backward action reaches the
+  goal (a turn on the spot changes which sensor faces the lamp, not where the robot is), or
+  ``"any_action"``.  The episode ends.
 * **obstacle** (``obstacle_penalty``, -5), "access or crush to the obstacle": a contact is a
   proximity reading at or above ``obstacle_proximity_min`` (default 1000, about 10 mm from
   white paper).  ``obstacle_rule``: ``"onset"`` (default) penalises a contact once, when it

@@ -155,9 +155,10 @@ def subscriber_script(tmp_path: Path) -> Path:
     return path
 
 
-# The open arena with a fixed start 150 mm left of the lamp, facing it: forward reaches the
-# goal (the brightest light sensor at or below 100) within a few ticks, so episodes end by a
-# goal or by a short time limit (the Gymnasium envs' tests).
+# The open arena with a fixed start 180 mm left of the lamp, facing it: forward reaches the
+# goal (the brightest light sensor at or below reward.goal_light_max, 150: within about 134 mm)
+# within a few ticks, so episodes end by a goal or by a short time limit (the Gymnasium envs'
+# tests).
 NEAR_LAMP = """\
 name = "near_lamp"
 [boundary]
@@ -168,7 +169,7 @@ points = [[393, 273], [423, 273], [423, 303], [393, 303], [393, 273]]
 [lamp]
 position = [408, 288]
 [start]
-pose = [258, 288, 0]
+pose = [228, 288, 0]
 [goal]
 center = [408, 288]
 radius = 110

@@ -39,8 +39,21 @@ from khepera_rt.client import (
 )
 from khepera_rt.config import ActionConfig, Config, with_overrides
 from khepera_rt.sim import FaultPlan, make_firmware
+from khepera_rt.sim.arena import load_arena
 from khepera_rt.sim.robot import ACC_UNIT, MM_PER_PULSE
 from khepera_rt.transport import SerialTransport
+
+PREVIOUS_DEFAULT_ROOM = (
+    Path(__file__).resolve().parents[1]
+    / "docs" / "results" / "calibration" / "pass7-default" / "default_before.toml"
+)
+"""The default room before section 13's rescaling (the regression figures below are its)."""
+PREVIOUS_CALIBRATION = {
+    "runtime.seed": 11,
+    "sim.arena": str(PREVIOUS_DEFAULT_ROOM),
+    "actions.backward_speed": 2,
+    "reward.goal_light_max": 100,
+}
 
 PYTHON = sys.executable
 
@@ -135,8 +148,8 @@ def test_a_checkpoint_mid_move_continues_exactly() -> None:
 
 def test_speed_mode_physics_is_unchanged_bit_for_bit() -> None:
     # Figures from the code before the position controller (commit 42057bf): the same
-    # requests give the same bytes, pose and counters.
-    fw = make_firmware("default", seed=9)
+    # requests give the same bytes, pose and counters, in the default room of that time.
+    fw = make_firmware(load_arena(PREVIOUS_DEFAULT_ROOM), seed=9)
     out = []
     actions = [b"D,8,8\n", b"D,-4,4\n", b"D,8,8\n", b"D,4,-4\n", b"D,-8,-8\n", b"D,2,2\n"]
     for k in range(400):
@@ -151,8 +164,9 @@ def test_speed_mode_physics_is_unchanged_bit_for_bit() -> None:
 
 async def test_the_default_loop_learns_as_before() -> None:
     # serve --fast and the experiment run this loop; the figures are the code's before (the
-    # default readings since turn_rule "either" and goal_reached_by "move")
-    loop, fw = await runtime.build_fast_loop(with_overrides(Config(), {"runtime.seed": 11}))
+    # default readings since turn_rule "either" and goal_reached_by "move"), with the room,
+    # reverse and goal area of that time (section 13 of docs/results/README.md changed them)
+    loop, fw = await runtime.build_fast_loop(with_overrides(Config(), PREVIOUS_CALIBRATION))
     await loop.run(3000)
     s = loop.summary()
     assert {k: s[k] for k in ("total_reward", "goals", "collisions", "states",
@@ -204,8 +218,8 @@ async def test_over_a_pty_each_mode_sends_its_commands(robot: ScriptedRobot) -> 
 
 def test_the_moves_are_one_ticks_distance_and_fit_the_serial_budget() -> None:
     actions = ActionConfig(mode="position")
-    assert action_moves(actions, 0.1) == ((80, 80), (-20, -20), (80, -80), (-80, 80))
-    assert action_moves(actions, 0.05) == ((40, 40), (-10, -10), (40, -40), (-40, 40))
+    assert action_moves(actions, 0.1) == ((80, 80), (-10, -10), (80, -80), (-80, 80))
+    assert action_moves(actions, 0.05) == ((40, 40), (-5, -5), (40, -40), (-40, 40))
     # J,20,255,20,255 + j, G,0,0 + g, C,-80,80 + c, on top of N and O
     assert tick_chars(moves=action_moves(actions, 0.1), profile=(20, 255)) == 82 + 41
     check_serial_budget(19200, 0.1, actions=actions)

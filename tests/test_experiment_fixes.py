@@ -53,8 +53,12 @@ def test_default_arena_takes_about_60_steps_to_the_goal() -> None:
     arena = load_arena("default")
     region = arena.start_region
     assert region is not None
-    # past the block's upper-left corner (the block stands between the start and the lamp)
-    via = [(162.0, 264.0)]
+    # past the block's upper-left corner (the block stands between the start and the lamp),
+    # 36 mm out from it on both axes
+    (block,) = (o for o in arena.obstacles if o.name == "block")
+    left = min(x for x, _ in block.points)
+    top = max(y for _, y in block.points)
+    via = [(left - 36.0, top + 36.0)]
     ticks = [
         scripted_route(arena, (x, y, h), via)
         for x in region.x

@@ -10,8 +10,11 @@ import pytest
 from gymnasium.error import ResetNeeded
 from gymnasium.vector import AutoresetMode
 
+from khepera_rt.config import RewardConfig
 from khepera_rt.gym import ENV_ID, MAX_EPISODE_STEPS, KheperaEnv, KheperaVectorEnv
 from khepera_rt.learn.encoding import TABLE1
+
+GOAL_LIGHT_MAX = RewardConfig().goal_light_max
 
 
 def _mostly_forward(seed: int, steps: int, n: int) -> np.ndarray:
@@ -53,7 +56,7 @@ def test_robot_i_is_the_single_env_seeded_s_plus_i(near_lamp: str) -> None:
     """Replayed in ``gym.make`` single envs (TimeLimit included), each robot's observations,
     rewards and flags are the single env's; the step after an episode ends is the single
     env's unseeded ``reset()``."""
-    n, steps, limit = 4, 120, 15
+    n, steps, limit = 4, 120, 10
     actions = _mostly_forward(1, steps, n)
     envs = KheperaVectorEnv(n, arena=near_lamp, max_episode_steps=limit)
     obs, info = envs.reset(seed=30)
@@ -133,20 +136,20 @@ def test_autoreset_after_a_goal_and_after_the_time_limit(near_lamp: str) -> None
         if terminated[0]:
             break
     assert terminated[0] and rewards[0] == 200.0 and info["kind"][0] == "goal"
-    assert not truncated[0] and min(obs[0, 8:]) <= 100
+    assert not truncated[0] and min(obs[0, 8:]) <= GOAL_LIGHT_MAX
     # the next step ignores robot 0's action: it is back at the start, wheels stopped
     obs, rewards, terminated, truncated, info = envs.step(forward_back)
-    assert (envs.engine.x[0], envs.engine.y[0]) == (258.0, 288.0)
+    assert (envs.engine.x[0], envs.engine.y[0]) == (228.0, 288.0)
     assert tuple(envs.engine.speed[0]) == (0, 0)
     assert rewards[0] == 0.0 and not terminated[0] and not truncated[0]
-    assert min(obs[0, 8:]) > 100 and not info["goal"][0]
+    assert min(obs[0, 8:]) > GOAL_LIGHT_MAX and not info["goal"][0]
     for _ in range(goal_step + 1, 6):
         obs, rewards, terminated, truncated, info = envs.step(forward_back)
     assert truncated[1] and not terminated[1]  # 6 steps backwards: the limit
-    assert envs.engine.x[1] < 258.0 - 5.0
+    assert envs.engine.x[1] < 228.0 - 4.0
     obs, rewards, terminated, truncated, info = envs.step(forward_back)
     assert rewards[1] == 0.0 and not truncated[1] and not terminated[1]
-    assert (envs.engine.x[1], envs.engine.y[1]) == (258.0, 288.0)
+    assert (envs.engine.x[1], envs.engine.y[1]) == (228.0, 288.0)
     # each robot's episode counts its steps from its own reset
     assert envs._elapsed[1] == 0
     assert 0 < envs._elapsed[0] <= 6 - goal_step

@@ -228,10 +228,12 @@ class _Sharing:
 
 def test_two_robots_in_one_arena_share_their_goals_in_lockstep() -> None:
     # a generous goal so that goals come within a few hundred ticks
-    # (the reward readings pinned: a change of their defaults leaves these goals as they are)
+    # (the reward readings and the reverse pinned: a change of their defaults leaves these
+    # goals as they are)
     cfg = with_overrides(CONFIG, {"sim.arena": "fleet", "reward.goal_light_max": 350,
                                   "reward.goal_reached_by": "any_action",
-                                  "reward.turn_rule": "same_direction"})  # fmt: skip
+                                  "reward.turn_rule": "same_direction",
+                                  "actions.backward_speed": 2})  # fmt: skip
     specs = [
         RunSpec("partition", i, i, 500, msgspec.to_builtins(
             with_overrides(cfg, {"runtime.seed": 60 + i})), every=500, curve_every=500)

@@ -41,6 +41,15 @@ RUN = [
     "reward.goal_light_combine=mean",
     "--set",
     "reward.goal_light_sensors=[2, 3]",
+    # the room and reverse this setting was picked in: under today's defaults this seed's
+    # run earns no reward from step 1000 to 2000, so nothing is learned there to compare
+    "--set",
+    "actions.backward_speed=2",
+    "--set",
+    "sim.arena=" + str(
+        Path(__file__).resolve().parents[1]
+        / "docs" / "results" / "calibration" / "pass7-default" / "default_before.toml"
+    ),
 ]
 
 

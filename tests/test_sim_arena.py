@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from khepera_rt.config import RewardConfig
 from khepera_rt.sim import Arena, ArenaError, load_arena, make_firmware, shipped_arenas
 from khepera_rt.sim.arena import BODY_RADIUS_MM
 from khepera_rt.sim.robot import SimulatedKhepera
@@ -145,33 +146,36 @@ def geodesic_mm(arena: Arena, start: tuple[float, float], cell: float = 10.0) ->
     raise AssertionError("goal unreachable")
 
 
-@pytest.mark.parametrize(("name", "low", "high"), [("default", 40, 75), ("aliased", 60, 200)])
+@pytest.mark.parametrize(("name", "low", "high"), [("default", 40, 75), ("aliased", 40, 75)])
 def test_shortest_route_length(name: str, low: float, high: float) -> None:
     # Forward actions on the shortest route, no turns counted: the grid path (its 8-connected
     # length over-estimates the true shortest path by at most 8.3 %, so divide that off) at
     # 6.4 mm a forward action.  The paper's room takes "at least about 60 steps" to the goal;
-    # with the 10-20 turn actions a route needs on top, the default arena's 40..75 forward
-    # actions is about 60 steps (an 800 x 600 mm version took 103-131; see default.toml).
-    # The aliased T-maze is meant to be longer.
+    # with the 10-20 turn actions a route needs on top, 40..75 forward actions is about 60
+    # steps (an 800 x 600 mm version of the default took 103-131; see default.toml).  Both
+    # shipped rooms are scaled for that (docs/results/calibration/pass7-*); the T-maze's
+    # 84 mm corridors need the 5 mm grid to hold the start region's corners.
     arena = load_arena(name)
     r = arena.start_region
     assert r is not None
-    shortest = min(geodesic_mm(arena, (x, y)) for x in r.x for y in r.y)
+    shortest = min(geodesic_mm(arena, (x, y), cell=5.0) for x in r.x for y in r.y)
     actions = shortest / 1.083 / 6.4
     assert low <= actions <= high, actions
 
 
 @pytest.mark.parametrize("name", ["default", "aliased"])
 def test_goal_area_agrees_with_the_goal_rule(name: str) -> None:
-    """In the goal area facing the lamp sensors 2, 3 read <= 100 (noise on); far off, far more."""
+    """In the goal area facing the lamp sensors 2, 3 read within the goal rule's threshold
+    (noise on); far off, far more."""
+    limit = RewardConfig().goal_light_max
     arena = load_arena(name)
     fw = make_firmware(arena, seed=3)
     robot = fw.robot
     lx, ly = arena.lamp
     inside = 0
-    for k in range(24):
-        ang = 2 * math.pi * k / 24
-        for dist in (arena.goal_radius - 2, arena.goal_radius - 30):
+    for k in range(72):
+        ang = 2 * math.pi * k / 72
+        for dist in (arena.goal_radius - 2, arena.goal_radius - 30, arena.goal_radius - 60):
             x, y = lx + dist * math.cos(ang), ly + dist * math.sin(ang)
             if arena.where_blocked(x, y) is not None:
                 continue
@@ -179,7 +183,7 @@ def test_goal_area_agrees_with_the_goal_rule(name: str) -> None:
             fw.advance_to(fw.time + 0.02)
             light = robot.read_sensors()[1]
             assert robot.in_goal
-            assert (light[2] + light[3]) / 2 <= 100, (x, y, light)
+            assert (light[2] + light[3]) / 2 <= limit, (x, y, light)
             inside += 1
     assert inside >= 6
     # At the start, far from the lamp: far above the goal threshold and the 400 split.

@@ -190,7 +190,7 @@ def test_drive_from_a_pipe_follows_the_keys_and_stops_the_robot_on_q(sim: str) -
         wait_for(out, "D,-8,8 acknowledged (turn left)")
         _type(proc, "right down space up")
         wait_for(out, "D,8,-8 acknowledged (turn right)")
-        wait_for(out, "D,-2,-2 acknowledged (backward)")
+        wait_for(out, "D,-1,-1 acknowledged (backward)")
         wait_for(out, "D,0,0 acknowledged (stop)")
         wait_for(out, "D,8,8 acknowledged (forward)")
         _type(proc, "q")

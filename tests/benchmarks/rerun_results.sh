@@ -3,7 +3,10 @@
 # commands docs/results/README.md lists (seeded: the same code gives the same files, except for
 # the wall-time lines).  The investigation folders made under earlier readings (calibration
 # passes 1-4, diagnosis/, ceiling/probes/) are not rerun here; their commands in
-# docs/results/README.md name those readings.
+# docs/results/README.md name those readings.  The records of sections 11 and 12 made under the
+# previous calibration of the motion and the goal area (the reverse at 2 pulses / 10 ms,
+# goal_light_max 100; section 13 replaced it) are rerun here with it pinned (PREVIOUS below):
+# sensitivity/, room_family/ and ceiling/probes/goal_by_pose.txt.
 #
 #     tests/benchmarks/rerun_results.sh            # everything (about 35 minutes on 2 cores)
 #     tests/benchmarks/rerun_results.sh default    # only the folders whose path contains "default"
@@ -13,6 +16,7 @@ KR=.venv/bin/khepera-rt
 R=docs/results
 ROOMS=$R/calibration/rooms
 only=${1:-}
+PREVIOUS=(--set actions.backward_speed=2 --set reward.goal_light_max=100)
 
 run() {  # run OUT ARGS...: one experiment into OUT, replacing what was there
     local out=$1
@@ -35,16 +39,17 @@ done
 run $R/rooms/wall_long --arena $ROOMS/wall.toml --steps 20000 --runs 10 \
     --methods profit_sharing,partition
 run $R/sweep_vigilance --sweep learner.vigilance=1,2,3,4,5 --methods profit_sharing,partition
+# Sensitivities of the previous default room, under the previous calibration.
 for h in 20 35; do
-    run $R/sensitivity/obstacle_height_$h --arena $R/sensitivity/default_h$h.toml
+    run $R/sensitivity/obstacle_height_$h --arena $R/sensitivity/default_h$h.toml "${PREVIOUS[@]}"
 done
 for feature in anyheading nobar noblock; do
     run $R/sensitivity/features/$feature --no-plots \
-        --arena $R/sensitivity/features/default_$feature.toml
+        --arena $R/sensitivity/features/default_$feature.toml "${PREVIOUS[@]}"
 done
 for room in $R/sensitivity/block_shift/default_*.toml; do
     name=$(basename "$room" .toml)
-    run $R/sensitivity/block_shift/${name#default_} --no-plots --arena "$room"
+    run $R/sensitivity/block_shift/${name#default_} --no-plots --arena "$room" "${PREVIOUS[@]}"
 done
 
 # The learner's options and the reward readings, the default first.
@@ -74,19 +79,36 @@ if [[ -z $only || ceiling == *$only* ]]; then
         > ../../$R/ceiling/ceiling.txt)
 fi
 
-# The family of Fig. 3-like rooms (docs/results/README.md, section 12): draws and calibrates
-# its rooms on facts (a) and (b), runs the learners in those that meet both, then reruns the
-# same rooms at 20,000 steps (about 7 minutes, most of it the route searches).
+# The family of Fig. 3-like rooms under today's defaults (docs/results/README.md, section 13):
+# draws and calibrates its rooms on facts (a) and (b), runs the learners in those that meet
+# both, then reruns the same rooms at 20,000 steps (about 7 minutes).
+if [[ -z $only || room_family_b1_g150 == *$only* ]]; then
+    echo "== $R/room_family_b1_g150" >&2
+    rm -rf $R/room_family_b1_g150
+    .venv/bin/python tests/benchmarks/room_family.py --out $R/room_family_b1_g150 > /dev/null
+    .venv/bin/python tests/benchmarks/room_family.py --from $R/room_family_b1_g150 \
+        --steps 20000 --runs 10 --out $R/room_family_b1_g150/steps_20000 > /dev/null
+    mkdir -p $R/room_family_b1_g150/diagnosis
+    for n in 001 009 012 018; do
+        (cd tests/benchmarks && ../../.venv/bin/python diagnose_policy.py --runs 10 \
+            --steps 20000 --arena ../../$R/room_family_b1_g150/rooms/family-$n.toml \
+            --method profit_sharing \
+            > ../../$R/room_family_b1_g150/diagnosis/family-${n}_profit_sharing_20k.txt)
+    done
+fi
+
+# Section 12's family, under the previous calibration, and its Random-only calibrations.
 if [[ -z $only || room_family == *$only* ]]; then
     echo "== $R/room_family" >&2
     rm -rf $R/room_family
-    .venv/bin/python tests/benchmarks/room_family.py --out $R/room_family > /dev/null
+    .venv/bin/python tests/benchmarks/room_family.py --out $R/room_family "${PREVIOUS[@]}" \
+        > /dev/null
     .venv/bin/python tests/benchmarks/room_family.py --from $R/room_family --steps 20000 \
-        --runs 10 --out $R/room_family/steps_20000 > /dev/null
+        --runs 10 --out $R/room_family/steps_20000 "${PREVIOUS[@]}" > /dev/null
     for g in 125 150 200 250; do
         .venv/bin/python tests/benchmarks/room_family.py --random-only \
-            --set reward.goal_light_max=$g --out $R/room_family/calibration_goal_light/g$g \
-            > /dev/null
+            --set actions.backward_speed=2 --set reward.goal_light_max=$g \
+            --out $R/room_family/calibration_goal_light/g$g > /dev/null
     done
     for v in 1:100 3:100 1:150; do
         .venv/bin/python tests/benchmarks/room_family.py --random-only \
@@ -97,15 +119,19 @@ if [[ -z $only || room_family == *$only* ]]; then
     for n in 001 009 012 018; do
         (cd tests/benchmarks && ../../.venv/bin/python diagnose_policy.py --runs 10 \
             --steps 20000 --arena ../../$R/room_family/rooms/family-$n.toml \
-            --method profit_sharing > ../../$R/room_family/diagnosis/family-${n}_profit_sharing_20k.txt)
+            --method profit_sharing "${PREVIOUS[@]}" \
+            > ../../$R/room_family/diagnosis/family-${n}_profit_sharing_20k.txt)
     done
-    .venv/bin/python tests/benchmarks/random_vs_ps.py > $R/room_family/random_vs_ps.txt
+    # random_vs_ps.txt is section 12's record and is not rerun: it pools the results.json
+    # folders as they were then, and rerun now it would pool two calibrations.
 fi
 if [[ -z $only || goal_by_pose == *$only* ]]; then
     echo "== $R/ceiling/probes/goal_by_pose.txt" >&2
-    for a in default open $ROOMS/wall.toml $R/room_family/rooms/*.toml; do
+    for a in $R/calibration/pass7-default/default_before.toml open $ROOMS/wall.toml \
+        $R/room_family/rooms/*.toml; do
         for g in light pose; do
-            .venv/bin/python $R/ceiling/probes/goal_by_pose.py --goal $g --arena $a
+            .venv/bin/python $R/ceiling/probes/goal_by_pose.py --goal $g --arena $a \
+                "${PREVIOUS[@]}"
         done
     done > $R/ceiling/probes/goal_by_pose.txt 2>&1
 fi
