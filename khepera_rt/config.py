@@ -190,9 +190,10 @@ class ActionConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
             "paper's Random Search (+140 at 5000 steps, seldom reaching the goal) over a "
             "family of 16 Fig. 3-like rooms each scaled to a ~60-step route: with 150 it gives "
             "Random's median +132.8 (1.15 goals), the nearest to +140 of the pairs tried "
-            "(2 with 100: +66.0; docs/results/room_family/calibration_motion).  At 8 a random "
-            "walk of the four actions has no drift, seldom comes near the lamp in such a room "
-            "(0.1-0.2 goals a run) and totals about 0 (docs/results/calibration).",
+            "(2 with 100: +66.0, docs/results/room_family; the others in its "
+            "calibration_motion).  At 8 a random walk of the four actions has no drift, seldom "
+            "comes near the lamp in such a room (0.00-0.15 goals a run) and totals -54 to -6 "
+            "(docs/results/calibration).",
             ge=1,
             le=127,
         ),
