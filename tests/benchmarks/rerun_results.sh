@@ -97,6 +97,18 @@ if [[ -z $only || room_family_b1_g150 == *$only* ]]; then
     done
 fi
 
+# PS's time scale split in two over both families (section 13.3; about 3 minutes).
+if [[ -z $only || time_scale == *$only* ]]; then
+    echo "== $R/time_scale" >&2
+    mkdir -p $R/time_scale
+    TS=tests/benchmarks/time_scale.py
+    .venv/bin/python $TS --rooms $R/room_family_b1_g150/rooms > $R/time_scale/room_family_b1_g150.txt
+    .venv/bin/python $TS --rooms $R/room_family_b1_g150/rooms --method random \
+        > $R/time_scale/room_family_b1_g150_random.txt
+    .venv/bin/python $TS --rooms $R/room_family/rooms "${PREVIOUS[@]}" \
+        > $R/time_scale/room_family_previous.txt
+fi
+
 # Section 12's family, under the previous calibration, and its Random-only calibrations.
 if [[ -z $only || room_family == *$only* ]]; then
     echo "== $R/room_family" >&2

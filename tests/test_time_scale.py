@@ -1,0 +1,57 @@
+"""``tests/benchmarks/time_scale.py`` splits PS's time scale as section 13.3 says it does."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests" / "benchmarks"))
+
+import time_scale  # noqa: E402
+
+
+def a_run(goals_by_step: dict[int, int], steps: int) -> SimpleNamespace:
+    return SimpleNamespace(
+        steps=steps, at=[{"step": s, "goals": g} for s, g in sorted(goals_by_step.items())]
+    )
+
+
+def test_the_rate_after_the_first_goal_counts_from_the_next_whole_block() -> None:
+    run = a_run({1000: 0, 2000: 1, 3000: 3, 4000: 4, 5000: 8, 6000: 9}, 6000)
+    # first goal at 1500: counted from step 2000 on, 8 goals in 4000 steps
+    assert time_scale.rate_after(run, 1500, 6000) == pytest.approx(2.0)
+    # to step 5000: 7 goals in 3000 steps
+    assert time_scale.rate_after(run, 1500, 5000) == pytest.approx(7 / 3)
+    # a first goal on a block's edge starts the count there
+    assert time_scale.rate_after(run, 2000, 6000) == pytest.approx(2.0)
+    # no whole block left after the first goal
+    assert time_scale.rate_after(run, 5500, 6000) is None
+    assert time_scale.rate_after(run, 4200, 5000) is None
+
+
+def test_the_needed_rate_reaches_the_papers_fifteen_goals_by_5000() -> None:
+    # a first goal at step 1000 leaves 14 goals for 4000 steps
+    assert time_scale.needed_rate(1000) == pytest.approx(3.5)
+    assert time_scale.needed_rate(3000) == pytest.approx(7.0)
+    assert time_scale.needed_rate(5000) is None
+
+
+def test_bad_steps_are_refused_by_name(tmp_path: Path) -> None:
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "tests" / "benchmarks" / "time_scale.py"),
+         "--rooms", str(tmp_path), "--steps", "4500"],
+        capture_output=True, text=True, timeout=60, cwd=ROOT,
+    )  # fmt: skip
+    assert out.returncode != 0
+    assert "--steps must be a multiple of 1000 and at least 5000" in out.stderr
+    empty = subprocess.run(
+        [sys.executable, str(ROOT / "tests" / "benchmarks" / "time_scale.py"),
+         "--rooms", str(tmp_path)],
+        capture_output=True, text=True, timeout=60, cwd=ROOT,
+    )  # fmt: skip
+    assert empty.returncode != 0 and f"no *.toml in {tmp_path}" in empty.stderr
