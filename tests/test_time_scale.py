@@ -1,4 +1,5 @@
-"""``tests/benchmarks/time_scale.py`` splits PS's time scale as section 13.3 says it does."""
+"""Section 13.3's two measurements: ``time_scale.py``'s rates and ``diagnose_policy.py``'s
+first-lesson groups."""
 
 from __future__ import annotations
 
@@ -55,3 +56,25 @@ def test_bad_steps_are_refused_by_name(tmp_path: Path) -> None:
         capture_output=True, text=True, timeout=60, cwd=ROOT,
     )  # fmt: skip
     assert empty.returncode != 0 and f"no *.toml in {tmp_path}" in empty.stderr
+
+
+def test_the_first_lessons_are_grouped_by_what_state_0_was_taught(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    import diagnose_policy
+
+    def run(goals: int, best_0: int, p_forward: float) -> dict[str, object]:
+        lesson = {"best_0": best_0, "p_0_after": [p_forward, 0.0, 0.0, 0.0]}
+        return {"goals": goals, "first_lesson": lesson}
+
+    rows = [run(30, 0, 0.9), run(2, 0, 0.9), run(21, 0, 0.4), run(3, 1, 0.1),
+            {"goals": 0, "first_lesson": {}}]  # fmt: skip
+    diagnose_policy._print_lesson_groups(rows)
+    out = capsys.readouterr().out
+    # 20 or more goals after the first one counts as taken off; the run without a goal is out
+    assert "forward: 3 runs, goals after the first: median 20, 2 with >= 20" in out
+    assert "backward: 1 runs, goals after the first: median 2, 0 with >= 20" in out
+    assert "turn_right" not in out
+    fwd = "P(forward | 0) >= 0.5 right after it: 2 runs, goals after the first: median 15,"
+    assert fwd + " 1 with >= 20" in out
+    assert "P(forward | 0) < 0.5 right after it: 2 runs" in out

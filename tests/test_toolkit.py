@@ -361,8 +361,14 @@ def test_calibrate_on_the_simulator_prints_thresholds_config_check_accepts(
     sim: str, tmp_path: Path
 ) -> None:
     steps = len(calibrate.STEPS)
-    done = run("calibrate", "--port", sim, "--sim-arena", "default", "--samples", "3",
-               stdin="\n" * steps)  # fmt: skip
+    # N and O with their replies are about 93 characters, 27 ms of the default 50 ms reply
+    # budget at 38400 baud on the real-time pty simulator; with four test workers on two
+    # cores two of a step's three samples once missed the rest of it, and the step failed.
+    # The budget is serve's (a 0.1 s tick); calibration has no tick, so the test allows more.
+    link = tmp_path / "link.toml"
+    link.write_text("[serial]\nreply_timeout = 0.5\n")
+    done = run("calibrate", "--port", sim, "--config", str(link), "--sim-arena", "default",
+               "--samples", "3", stdin="\n" * steps)  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert done.stderr.count("then press Enter") == steps
     assert "motors stopped (D,0,0 acknowledged)" in done.stderr

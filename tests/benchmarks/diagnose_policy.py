@@ -27,7 +27,10 @@ experiment's fast loop and seeds, and reports per run and on average:
   that move (then a turn, or the noise, brought it in and the move only collected it);
 * what the first goal teaches (learning methods): the rules whose credit from that one goal is
   at least ``tau * ln 10`` (each now at least 10 times as likely as an untouched rule of its
-  state, Eq. 1), in how many states, and which action of state 81 it credited most.
+  state, Eq. 1), in how many states, and which action of state 81 it credited most;
+* whether that lesson decides the run: the runs grouped by the action of state 0 (lamp ahead)
+  the first goal credited most and by P(forward | 0) right after it, with their goals after
+  the first.
 
 It never changes what it measures: the loop, the learner and the seeds are the experiment's.
 
@@ -62,6 +65,9 @@ CELL_MM = 40.0
 EARLY_STEPS = (1000, 2000, 3000)
 TURN_TRAP = 20
 """A run of at least this many consecutive turns (either direction) counts as a trap."""
+TAKE_OFF_GOALS = 20
+"""Goals after the first that count a run as taken off: over 20,000 steps about one a 1000,
+four times Random's rate after its first goal (docs/results/time_scale/)."""
 STUCK_TICKS, STUCK_MM = 100, 10.0
 """Stuck: the last STUCK_TICKS positions all lie within a STUCK_MM square."""
 HIDDEN_EVERY = 10
@@ -138,6 +144,8 @@ async def _diagnose(spec: experiment.RunSpec) -> dict[str, Any]:
             first_lesson["states"] = int(locked.any(axis=1).sum())
             row = gain[LAMP_NOT_AHEAD]
             first_lesson["best_81"] = int(row.argmax()) if row.max() > 0 else -1
+            row = gain[LAMP_AHEAD]
+            first_lesson["best_0"] = int(row.argmax()) if row.max() > 0 else -1
         return outcome
 
     detector.assess = assess_counted  # type: ignore[method-assign]
@@ -175,6 +183,8 @@ async def _diagnose(spec: experiment.RunSpec) -> dict[str, Any]:
         if loop.goals != goals_seen:
             if first_goal < 0:
                 first_goal = step
+                # the policy right after the first goal's credit
+                first_lesson["p_0_after"] = [float(x) for x in agent.probabilities(LAMP_AHEAD)]
             goals_seen = loop.goals
             d = last[0]
             if d is not None:
@@ -219,6 +229,34 @@ async def _diagnose(spec: experiment.RunSpec) -> dict[str, Any]:
         "first_lesson": first_lesson,
         "entries": dict(entries),
     }
+
+
+def _print_lesson_groups(rows: list[dict[str, Any]]) -> None:
+    """The runs with a first goal, grouped by what it taught state 0, and how they went on."""
+
+    def line(label: str, group: list[dict[str, Any]]) -> str:
+        after = [r["goals"] - 1 for r in group]
+        many = sum(a >= TAKE_OFF_GOALS for a in after)
+        med = f"{statistics.median(after):g}" if after else "-"
+        return (
+            f"{label} {len(group)} runs, goals after the first: median {med}, "
+            f"{many} with >= {TAKE_OFF_GOALS}"
+        )
+
+    had = [r for r in rows if r["first_lesson"]]
+    by_action: dict[str, list[dict[str, Any]]] = {}
+    for r in had:
+        best = r["first_lesson"].get("best_0", -1)
+        by_action.setdefault(ACTION_NAMES[best] if best >= 0 else "none", []).append(r)
+    print("the first goal's lesson and the run after it (runs grouped by the action of state 0 it "
+          "credited most; 'none': state 0 not in its trace):")  # fmt: skip
+    for name in (*ACTION_NAMES, "none"):
+        if name in by_action:
+            print("  " + line(f"{name}:", by_action[name]))
+    fwd = [r for r in had if r["first_lesson"].get("p_0_after", [0.0])[0] >= 0.5]
+    rest = [r for r in had if r["first_lesson"].get("p_0_after", [0.0])[0] < 0.5]
+    print("  " + line("P(forward | 0) >= 0.5 right after it:", fwd))
+    print("  " + line("P(forward | 0) < 0.5 right after it:", rest))
 
 
 def _lamp_ahead_at_some_heading(robot: Any, _: int) -> bool:
@@ -364,6 +402,8 @@ def main(argv: list[str] | None = None) -> int:
             f"(+{lessons[0]['lock_in']:.1f}) {rules_locked:.1f} a run, in {states_locked:.1f} "
             f"states; the action of state 81 it credited most: {dict(best.most_common())}"
         )
+    if lessons:
+        _print_lesson_groups(rows)
     shares = ", ".join(f"{k} {v / max(total_goals, 1):.0%}" for k, v in rules.most_common(8))
     print(f"rules that reached the goal (base state:action, share of goals): {shares}")
     if args.method != "random":

@@ -8,7 +8,7 @@
 # goal_light_max 100; section 13 replaced it) are rerun here with it pinned (PREVIOUS below):
 # sensitivity/, room_family/ and ceiling/probes/goal_by_pose.txt.
 #
-#     tests/benchmarks/rerun_results.sh            # everything (about 35 minutes on 2 cores)
+#     tests/benchmarks/rerun_results.sh            # everything (about an hour on 2 cores)
 #     tests/benchmarks/rerun_results.sh default    # only the folders whose path contains "default"
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -81,7 +81,7 @@ fi
 
 # The family of Fig. 3-like rooms under today's defaults (docs/results/README.md, section 13):
 # draws and calibrates its rooms on facts (a) and (b), runs the learners in those that meet
-# both, then reruns the same rooms at 20,000 steps (about 7 minutes).
+# both, then reruns the same rooms at 20,000 steps (about 7 minutes) and diagnoses every room.
 if [[ -z $only || room_family_b1_g150 == *$only* ]]; then
     echo "== $R/room_family_b1_g150" >&2
     rm -rf $R/room_family_b1_g150
@@ -89,11 +89,11 @@ if [[ -z $only || room_family_b1_g150 == *$only* ]]; then
     .venv/bin/python tests/benchmarks/room_family.py --from $R/room_family_b1_g150 \
         --steps 20000 --runs 10 --out $R/room_family_b1_g150/steps_20000 > /dev/null
     mkdir -p $R/room_family_b1_g150/diagnosis
-    for n in 001 009 012 018; do
+    for room in $R/room_family_b1_g150/rooms/family-*.toml; do  # about 22 minutes
+        n=$(basename "$room" .toml)
         (cd tests/benchmarks && ../../.venv/bin/python diagnose_policy.py --runs 10 \
-            --steps 20000 --arena ../../$R/room_family_b1_g150/rooms/family-$n.toml \
-            --method profit_sharing \
-            > ../../$R/room_family_b1_g150/diagnosis/family-${n}_profit_sharing_20k.txt)
+            --steps 20000 --arena "../../$room" --method profit_sharing \
+            > ../../$R/room_family_b1_g150/diagnosis/${n}_profit_sharing_20k.txt)
     done
 fi
 
