@@ -78,3 +78,16 @@ def test_the_first_lessons_are_grouped_by_what_state_0_was_taught(
     fwd = "P(forward | 0) >= 0.5 right after it: 2 runs, goals after the first: median 15,"
     assert fwd + " 1 with >= 20" in out
     assert "P(forward | 0) < 0.5 right after it: 2 runs" in out
+
+
+def test_a_runs_end_state_is_read_in_section_12s_kinds() -> None:
+    import diagnose_policy
+
+    def run(contact: int, p_0: list[float]) -> dict[str, object]:
+        return {"contact": contact, "p_0": p_0}
+
+    assert diagnose_policy.end_state(run(12000, [1.0, 0, 0, 0]), 20000) == "pressing"
+    assert diagnose_policy.end_state(run(9000, [0.8, 0.1, 0.1, 0]), 20000) == "forward at the lamp"
+    assert diagnose_policy.end_state(run(0, [0.1, 0.9, 0, 0]), 20000) == "backing away"
+    assert diagnose_policy.end_state(run(0, [0.1, 0.1, 0.4, 0.4]), 20000) == "turning at the lamp"
+    assert diagnose_policy.end_state(run(0, [0.4, 0.4, 0.1, 0.1]), 20000) == "mixed"

@@ -231,8 +231,25 @@ async def _diagnose(spec: experiment.RunSpec) -> dict[str, Any]:
     }
 
 
-def _print_lesson_groups(rows: list[dict[str, Any]]) -> None:
-    """The runs with a first goal, grouped by what it taught state 0, and how they went on."""
+def end_state(r: dict[str, Any], steps: int) -> str:
+    """Where a run ended up, in section 12.2's kinds: pressing against a wall on more than half
+    its ticks, else its policy in state 0 (lamp ahead, nothing near) at the end: an action at
+    0.75 or more (a turn either way counted as turning), or 'mixed'."""
+    if r["contact"] > steps / 2:
+        return "pressing"
+    p0 = r["p_0"]
+    if p0[0] >= 0.75:
+        return "forward at the lamp"
+    if p0[1] >= 0.75:
+        return "backing away"
+    if p0[2] + p0[3] >= 0.75:
+        return "turning at the lamp"
+    return "mixed"
+
+
+def _print_lesson_groups(rows: list[dict[str, Any]], steps: int | None = None) -> None:
+    """The runs with a first goal, grouped by what it taught state 0, and how they went on;
+    with ``steps``, where the runs that did not take off after a 'forward' lesson ended up."""
 
     def line(label: str, group: list[dict[str, Any]]) -> str:
         after = [r["goals"] - 1 for r in group]
@@ -257,6 +274,11 @@ def _print_lesson_groups(rows: list[dict[str, Any]]) -> None:
     rest = [r for r in had if r["first_lesson"].get("p_0_after", [0.0])[0] < 0.5]
     print("  " + line("P(forward | 0) >= 0.5 right after it:", fwd))
     print("  " + line("P(forward | 0) < 0.5 right after it:", rest))
+    if steps is not None:
+        stayed = [r for r in by_action.get("forward", []) if r["goals"] - 1 < TAKE_OFF_GOALS]
+        kinds = Counter(end_state(r, steps) for r in stayed)
+        print(f"  the {len(stayed)} runs taught 'forward' that did not take off, at the end: "
+              f"{dict(kinds.most_common())}")  # fmt: skip
 
 
 def _lamp_ahead_at_some_heading(robot: Any, _: int) -> bool:
@@ -403,7 +425,7 @@ def main(argv: list[str] | None = None) -> int:
             f"states; the action of state 81 it credited most: {dict(best.most_common())}"
         )
     if lessons:
-        _print_lesson_groups(rows)
+        _print_lesson_groups(rows, args.steps)
     shares = ", ".join(f"{k} {v / max(total_goals, 1):.0%}" for k, v in rules.most_common(8))
     print(f"rules that reached the goal (base state:action, share of goals): {shares}")
     if args.method != "random":
