@@ -28,9 +28,10 @@ experiment's fast loop and seeds, and reports per run and on average:
 * what the first goal teaches (learning methods): the rules whose credit from that one goal is
   at least ``tau * ln 10`` (each now at least 10 times as likely as an untouched rule of its
   state, Eq. 1), in how many states, and which action of state 81 it credited most;
-* whether that lesson decides the run: the runs grouped by the action of state 0 (lamp ahead)
-  the first goal credited most and by P(forward | 0) right after it, with their goals after
-  the first.
+* how the run goes on after that lesson: the runs grouped by the action of state 0 (lamp
+  ahead) the first goal credited most and by P(forward | 0) right after it, with their goals
+  after the first (``TAKE_OFF_GOALS`` or more: taken off), and where the runs taught
+  "forward" that did not take off ended up (:func:`end_state`).
 
 It never changes what it measures: the loop, the learner and the seeds are the experiment's.
 

@@ -10,7 +10,10 @@ the experiment's loop and seeds (``--method``, default On-line PS; ``--runs`` x 
 * the rate after it: each run's goals after its first, per 1000 steps, from the first whole
   1000-step block after the first goal to the end of the run (``--steps``; its first 5000
   steps give the rate the paper's figure needs), against the rate the paper's 15 goals in
-  5000 steps would need from that run's first goal on.
+  5000 steps would need from that run's first goal on;
+* what each half would give at 5000 steps: every run at the top quarter's rate from its own
+  first goal, and every run's first goal moved to step 500 or 1000 with its own rate after
+  it (projections from the measured rates, not runs); then a line a room.
 
 Nothing is tuned here; the figures are predictions of today's defaults.  From the root:
 
