@@ -88,6 +88,10 @@ if [[ -z $only || room_family_b1_g150 == *$only* ]]; then
     .venv/bin/python tests/benchmarks/room_family.py --out $R/room_family_b1_g150 > /dev/null
     .venv/bin/python tests/benchmarks/room_family.py --from $R/room_family_b1_g150 \
         --steps 20000 --runs 10 --out $R/room_family_b1_g150/steps_20000 > /dev/null
+    for n in 001 012; do
+        run $R/room_family_b1_g150/random_contact/family-$n --no-plots --methods random \
+            --runs 10 --steps 20000 --arena $R/room_family_b1_g150/rooms/family-$n.toml
+    done
     mkdir -p $R/room_family_b1_g150/diagnosis
     for room in $R/room_family_b1_g150/rooms/family-*.toml; do  # about 22 minutes
         n=$(basename "$room" .toml)
