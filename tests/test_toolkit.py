@@ -21,6 +21,7 @@ from pathlib import Path
 
 import pytest
 from _lines import LineReader
+from test_client_pty import ScriptedRobot
 
 from khepera_rt import config as config_mod
 from khepera_rt.client import RobotClient
@@ -28,7 +29,7 @@ from khepera_rt.sim.arena import load_arena, shipped_arenas
 from khepera_rt.sim.pty import spawn_sim_process, stop_sim_process
 from khepera_rt.toolkit import calibrate, run_on_robot
 from khepera_rt.toolkit.drive import parse_tty_bytes
-from khepera_rt.transport import SerialTransport
+from khepera_rt.transport import LinkError, SerialTransport
 
 CLI = [sys.executable, "-m", "khepera_rt.cli"]
 TIMEOUT = 20.0
@@ -361,14 +362,8 @@ def test_calibrate_on_the_simulator_prints_thresholds_config_check_accepts(
     sim: str, tmp_path: Path
 ) -> None:
     steps = len(calibrate.STEPS)
-    # N and O with their replies are about 93 characters, 27 ms of the default 50 ms reply
-    # budget at 38400 baud on the real-time pty simulator; with four test workers on two
-    # cores two of a step's three samples once missed the rest of it, and the step failed.
-    # The budget is serve's (a 0.1 s tick); calibration has no tick, so the test allows more.
-    link = tmp_path / "link.toml"
-    link.write_text("[serial]\nreply_timeout = 0.5\n")
-    done = run("calibrate", "--port", sim, "--config", str(link), "--sim-arena", "default",
-               "--samples", "3", stdin="\n" * steps)  # fmt: skip
+    done = run("calibrate", "--port", sim, "--sim-arena", "default", "--samples", "3",
+               stdin="\n" * steps)  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert done.stderr.count("then press Enter") == steps
     assert "motors stopped (D,0,0 acknowledged)" in done.stderr
@@ -385,6 +380,25 @@ def test_calibrate_on_the_simulator_prints_thresholds_config_check_accepts(
     assert 60 <= reward.obstacle_clear_below <= 200
     assert "# goal: the brightest light sensor at the goal's edge read" in done.stdout
     assert robot_state(sim)[0] == (0, 0)
+
+
+async def test_a_calibration_sample_waits_past_serves_reply_budget() -> None:
+    """A sample allows calibrate.SAMPLE_REPLY_TIMEOUT_S for its reply (it has no tick), and
+    the client keeps serve's budget outside it."""
+    robot = ScriptedRobot()
+    client = RobotClient(SerialTransport(robot.port, 38400), reply_timeout=0.05)
+    try:
+        await client.open()
+        # both replies 0.2 s late (in order): past serve's 50 ms, inside calibration's 0.5 s
+        robot.delay.update(N=0.2, O=0.2)
+        got = await calibrate._sample(client, 1, calibrate.STEPS[0])
+        assert len(got) == 1 and client.reply_timeout == 0.05
+        robot.delay.update(N=0.2, O=0.2)
+        with pytest.raises(LinkError, match="within 50 ms"):
+            await client.read_sensors()
+    finally:
+        await client.close()
+        await robot.aclose()
 
 
 def test_calibrate_refuses_readings_that_contradict_each_other_and_an_early_eof(

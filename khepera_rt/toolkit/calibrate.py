@@ -49,6 +49,10 @@ CLEAR_MM: Final = 80.0
 """How far from the wall the clear step puts the robot's front."""
 SAMPLE_GAP_S: Final = 0.03
 """Between two samples: the robot refreshes its readings about every 20 ms."""
+SAMPLE_REPLY_TIMEOUT_S: Final = 0.5
+"""A sample's reply budget, at least: ``serial.reply_timeout`` (50 ms) is set by serve's 0.1 s
+tick, which calibration does not have, and N and O with their replies already take 27 ms of
+it at 38400 baud, so a host busy for the rest would fail a step that has time to wait."""
 
 
 @dataclass(frozen=True)
@@ -215,15 +219,20 @@ async def measure(
 async def _sample(client: RobotClient, samples: int, step: Step) -> list[Readings]:
     got: list[Readings] = []
     failed: list[str] = []
-    for k in range(samples):
-        if k:
-            await asyncio.sleep(SAMPLE_GAP_S)
-        try:
-            got.append(await client.read_sensors())
-        except LinkClosed:
-            raise
-        except LinkError as exc:
-            failed.append(f"{exc.kind}: {exc}")
+    budget = client.reply_timeout
+    client.reply_timeout = max(budget, SAMPLE_REPLY_TIMEOUT_S)
+    try:
+        for k in range(samples):
+            if k:
+                await asyncio.sleep(SAMPLE_GAP_S)
+            try:
+                got.append(await client.read_sensors())
+            except LinkClosed:
+                raise
+            except LinkError as exc:
+                failed.append(f"{exc.kind}: {exc}")
+    finally:
+        client.reply_timeout = budget
     if len(got) * 2 < samples or not got:
         raise ToolError(
             f"step {step.name!r}: only {len(got)} of {samples} readings came back whole "
