@@ -91,3 +91,12 @@ def test_a_runs_end_state_is_read_in_section_12s_kinds() -> None:
     assert diagnose_policy.end_state(run(0, [0.1, 0.9, 0, 0]), 20000) == "backing away"
     assert diagnose_policy.end_state(run(0, [0.1, 0.1, 0.4, 0.4]), 20000) == "turning at the lamp"
     assert diagnose_policy.end_state(run(0, [0.4, 0.4, 0.1, 0.1]), 20000) == "mixed"
+
+
+def test_the_first_goals_credit_in_state_81_is_read_in_four_kinds() -> None:
+    import diagnose_policy
+
+    assert diagnose_policy.early_81_kind([2, 2, 2]) == "same"
+    assert diagnose_policy.early_81_kind([2, 3, 2]) == "varied"
+    assert diagnose_policy.early_81_kind([2, -1, 2]) == "not always"
+    assert diagnose_policy.early_81_kind([2, 2]) == "fewer goals"

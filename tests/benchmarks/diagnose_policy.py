@@ -30,8 +30,9 @@ experiment's fast loop and seeds, and reports per run and on average:
   state, Eq. 1), in how many states, and which action of state 81 it credited most;
 * how the run goes on after that lesson: the runs grouped by the action of state 0 (lamp
   ahead) the first goal credited most and by P(forward | 0) right after it, with their goals
-  after the first (``TAKE_OFF_GOALS`` or more: taken off), and where the runs taught
-  "forward" that did not take off ended up (:func:`end_state`).
+  after the first (``TAKE_OFF_GOALS`` or more: taken off), and by what the first
+  ``EARLY_GOALS`` goals credited most in state 81 (:func:`early_81_kind`); and where the runs
+  taught "forward" that did not take off ended up (:func:`end_state`).
 
 It never changes what it measures: the loop, the learner and the seeds are the experiment's.
 
@@ -66,6 +67,8 @@ CELL_MM = 40.0
 EARLY_STEPS = (1000, 2000, 3000)
 TURN_TRAP = 20
 """A run of at least this many consecutive turns (either direction) counts as a trap."""
+EARLY_GOALS = 3
+"""How many of a run's first goals the state-81 credit is read for (:func:`early_81_kind`)."""
 TAKE_OFF_GOALS = 20
 """Goals after the first that count a run as taken off: over 20,000 steps about one a 1000,
 four times Random's rate after its first goal (docs/results/time_scale/)."""
@@ -113,6 +116,7 @@ async def _diagnose(spec: experiment.RunSpec) -> dict[str, Any]:
     ps.credit = credit  # type: ignore[method-assign]
     signals: Counter[str] = Counter()
     first_lesson: dict[str, Any] = {}
+    early_81: list[int] = []  # the action of state 81 each of the first goals credited most
     lock_in = config.learner.tau * math.log(10.0)
     detector = loop.detector
     assess = detector.assess
@@ -137,6 +141,9 @@ async def _diagnose(spec: experiment.RunSpec) -> dict[str, Any]:
             entries[name] += 1
             entries[f"{name}_already_in"] += was_in_goal[0]
         was_in_goal[0] = detector.goal_light(readings.light) <= goal_max
+        if outcome.goal and config.learner.method != "random" and len(early_81) < EARLY_GOALS:
+            row = ps.trace[LAMP_NOT_AHEAD]
+            early_81.append(int(row.argmax()) if row.max() > 0 else -1)
         if outcome.goal and not first_lesson and config.learner.method != "random":
             gain = outcome.reward * ps.trace[:N_BASE_STATES]
             locked = gain >= lock_in
@@ -228,6 +235,7 @@ async def _diagnose(spec: experiment.RunSpec) -> dict[str, Any]:
         "credit_total": credit_total,
         "signals": dict(signals),
         "first_lesson": first_lesson,
+        "early_81": early_81,
         "entries": dict(entries),
     }
 
@@ -246,6 +254,17 @@ def end_state(r: dict[str, Any], steps: int) -> str:
     if p0[2] + p0[3] >= 0.75:
         return "turning at the lamp"
     return "mixed"
+
+
+def early_81_kind(actions: list[int]) -> str:
+    """What a run's first :data:`EARLY_GOALS` goals credited most in state 81 (lamp not ahead,
+    nothing near): 'same' (one action each time), 'varied', 'not always' (state 81 was not in
+    the trace of one of them), or 'fewer goals'."""
+    if len(actions) < EARLY_GOALS:
+        return "fewer goals"
+    if min(actions) < 0:
+        return "not always"
+    return "same" if len(set(actions)) == 1 else "varied"
 
 
 def _print_lesson_groups(rows: list[dict[str, Any]], steps: int | None = None) -> None:
@@ -275,6 +294,13 @@ def _print_lesson_groups(rows: list[dict[str, Any]], steps: int | None = None) -
     rest = [r for r in had if r["first_lesson"].get("p_0_after", [0.0])[0] < 0.5]
     print("  " + line("P(forward | 0) >= 0.5 right after it:", fwd))
     print("  " + line("P(forward | 0) < 0.5 right after it:", rest))
+    by_81: dict[str, list[dict[str, Any]]] = {}
+    for r in had:
+        by_81.setdefault(early_81_kind(r.get("early_81", [])), []).append(r)
+    print(f"  by what the first {EARLY_GOALS} goals credited most in state 81:")
+    for kind in ("same", "varied", "not always", "fewer goals"):
+        if kind in by_81:
+            print("    " + line(f"{kind}:", by_81[kind]))
     if steps is not None:
         stayed = [r for r in by_action.get("forward", []) if r["goals"] - 1 < TAKE_OFF_GOALS]
         kinds = Counter(end_state(r, steps) for r in stayed)
