@@ -63,13 +63,15 @@ def test_the_first_lessons_are_grouped_by_what_state_0_was_taught(
 ) -> None:
     import diagnose_policy
 
-    def run(goals: int, best_0: int, p_forward: float) -> dict[str, object]:
+    def run(goals: int, best_0: int, p_forward: float, early_81: list[int]) -> dict[str, object]:
         lesson = {"best_0": best_0, "p_0_after": [p_forward, 0.0, 0.0, 0.0]}
-        return {"goals": goals, "first_lesson": lesson}
+        return {"goals": goals, "first_lesson": lesson, "early_81": early_81,
+                "contact": 100, "p_0": [1.0, 0.0, 0.0, 0.0]}  # fmt: skip
 
-    rows = [run(30, 0, 0.9), run(2, 0, 0.9), run(21, 0, 0.4), run(3, 1, 0.1),
-            {"goals": 0, "first_lesson": {}}]  # fmt: skip
-    diagnose_policy._print_lesson_groups(rows)
+    rows = [run(30, 0, 0.9, [2, 2, 2]), run(2, 0, 0.9, [2, 3]), run(21, 0, 0.4, [2, 3, 2]),
+            run(3, 1, 0.1, [3, -1, 3]),
+            {"goals": 0, "first_lesson": {}, "early_81": []}]  # fmt: skip
+    diagnose_policy._print_lesson_groups(rows, 20000)
     out = capsys.readouterr().out
     # 20 or more goals after the first one counts as taken off; the run without a goal is out
     assert "forward: 3 runs, goals after the first: median 20, 2 with >= 20" in out
@@ -78,6 +80,12 @@ def test_the_first_lessons_are_grouped_by_what_state_0_was_taught(
     fwd = "P(forward | 0) >= 0.5 right after it: 2 runs, goals after the first: median 15,"
     assert fwd + " 1 with >= 20" in out
     assert "P(forward | 0) < 0.5 right after it: 2 runs" in out
+    assert "same: 1 runs, goals after the first: median 29, 1 with >= 20" in out
+    assert "varied: 1 runs, goals after the first: median 20, 1 with >= 20" in out
+    assert "not always: 1 runs" in out and "fewer goals: 1 runs" in out
+    # of the three runs taught forward, the one below 20 goals after its first
+    assert "the 1 runs taught 'forward' that did not take off, at the end: " in out
+    assert "{'forward at the lamp': 1}" in out
 
 
 def test_a_runs_end_state_is_read_in_section_12s_kinds() -> None:
@@ -100,3 +108,18 @@ def test_the_first_goals_credit_in_state_81_is_read_in_four_kinds() -> None:
     assert diagnose_policy.early_81_kind([2, 3, 2]) == "varied"
     assert diagnose_policy.early_81_kind([2, -1, 2]) == "not always"
     assert diagnose_policy.early_81_kind([2, 2]) == "fewer goals"
+
+
+@pytest.mark.parametrize("method", ["random", "profit_sharing"])
+def test_the_diagnosis_runs_for_random_and_for_a_learner(near_lamp: str, method: str) -> None:
+    # near the lamp every run reaches goals, so the first-goal paths run (they once failed for
+    # Random, which has no lesson)
+    out = subprocess.run(
+        [sys.executable, "diagnose_policy.py", "--runs", "2", "--steps", "300", "--workers", "1",
+         "--arena", near_lamp, "--method", method],
+        capture_output=True, text=True, timeout=120, cwd=ROOT / "tests" / "benchmarks",
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "first goal: median tick" in out.stdout
+    has_lesson = "the first goal's lesson and the run after it" in out.stdout
+    assert has_lesson == (method != "random")

@@ -150,8 +150,6 @@ async def _diagnose(spec: experiment.RunSpec) -> dict[str, Any]:
             first_lesson["lock_in"] = lock_in
             first_lesson["rules"] = int(locked.sum())
             first_lesson["states"] = int(locked.any(axis=1).sum())
-            row = gain[LAMP_NOT_AHEAD]
-            first_lesson["best_81"] = int(row.argmax()) if row.max() > 0 else -1
             row = gain[LAMP_AHEAD]
             first_lesson["best_0"] = int(row.argmax()) if row.max() > 0 else -1
         return outcome
@@ -191,8 +189,9 @@ async def _diagnose(spec: experiment.RunSpec) -> dict[str, Any]:
         if loop.goals != goals_seen:
             if first_goal < 0:
                 first_goal = step
-                # the policy right after the first goal's credit
-                first_lesson["p_0_after"] = [float(x) for x in agent.probabilities(LAMP_AHEAD)]
+                if first_lesson:  # a learner's: the policy right after the first goal's credit
+                    p_0 = agent.probabilities(LAMP_AHEAD)
+                    first_lesson["p_0_after"] = [float(x) for x in p_0]
             goals_seen = loop.goals
             d = last[0]
             if d is not None:
@@ -267,9 +266,9 @@ def early_81_kind(actions: list[int]) -> str:
     return "same" if len(set(actions)) == 1 else "varied"
 
 
-def _print_lesson_groups(rows: list[dict[str, Any]], steps: int | None = None) -> None:
-    """The runs with a first goal, grouped by what it taught state 0, and how they went on;
-    with ``steps``, where the runs that did not take off after a 'forward' lesson ended up."""
+def _print_lesson_groups(rows: list[dict[str, Any]], steps: int) -> None:
+    """The runs with a first goal, grouped by what it taught states 0 and 81, and how they went
+    on; and where the runs that did not take off after a 'forward' lesson ended up."""
 
     def line(label: str, group: list[dict[str, Any]]) -> str:
         after = [r["goals"] - 1 for r in group]
@@ -290,22 +289,21 @@ def _print_lesson_groups(rows: list[dict[str, Any]], steps: int | None = None) -
     for name in (*ACTION_NAMES, "none"):
         if name in by_action:
             print("  " + line(f"{name}:", by_action[name]))
-    fwd = [r for r in had if r["first_lesson"].get("p_0_after", [0.0])[0] >= 0.5]
-    rest = [r for r in had if r["first_lesson"].get("p_0_after", [0.0])[0] < 0.5]
+    fwd = [r for r in had if r["first_lesson"]["p_0_after"][0] >= 0.5]
+    rest = [r for r in had if r not in fwd]
     print("  " + line("P(forward | 0) >= 0.5 right after it:", fwd))
     print("  " + line("P(forward | 0) < 0.5 right after it:", rest))
     by_81: dict[str, list[dict[str, Any]]] = {}
     for r in had:
-        by_81.setdefault(early_81_kind(r.get("early_81", [])), []).append(r)
+        by_81.setdefault(early_81_kind(r["early_81"]), []).append(r)
     print(f"  by what the first {EARLY_GOALS} goals credited most in state 81:")
     for kind in ("same", "varied", "not always", "fewer goals"):
         if kind in by_81:
             print("    " + line(f"{kind}:", by_81[kind]))
-    if steps is not None:
-        stayed = [r for r in by_action.get("forward", []) if r["goals"] - 1 < TAKE_OFF_GOALS]
-        kinds = Counter(end_state(r, steps) for r in stayed)
-        print(f"  the {len(stayed)} runs taught 'forward' that did not take off, at the end: "
-              f"{dict(kinds.most_common())}")  # fmt: skip
+    stayed = [r for r in by_action.get("forward", []) if r["goals"] - 1 < TAKE_OFF_GOALS]
+    kinds = Counter(end_state(r, steps) for r in stayed)
+    print(f"  the {len(stayed)} runs taught 'forward' that did not take off, at the end: "
+          f"{dict(kinds.most_common())}")  # fmt: skip
 
 
 def _lamp_ahead_at_some_heading(robot: Any, _: int) -> bool:
@@ -443,7 +441,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"goals collected by: {moves or 'none'}")
     lessons = [r["first_lesson"] for r in rows if r["first_lesson"]]
     if lessons:
-        best = Counter(ACTION_NAMES[x["best_81"]] if x["best_81"] >= 0 else "none" for x in lessons)
+        # the first goal's most-credited action of state 81 is the first of early_81
+        firsts_81 = [r["early_81"][0] for r in rows if r["first_lesson"]]
+        best = Counter(ACTION_NAMES[a] if a >= 0 else "none" for a in firsts_81)
         rules_locked = statistics.mean(x["rules"] for x in lessons)
         states_locked = statistics.mean(x["states"] for x in lessons)
         print(
