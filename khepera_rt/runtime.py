@@ -677,7 +677,10 @@ class ControlLoop:
             try:
                 await self.client.reopen()
             except LinkError as exc:
-                log.info("reopen failed: %s", exc)
+                # a warning, not info: a device that stays gone shows up in serve's log (the
+                # bus has already had the link_lost event; reopen attempts are not ticks, so
+                # they are not link_fault events)
+                log.warning("reopen failed: %s: %s", getattr(exc, "kind", "link"), exc)
                 continue
             log.warning("port reopened after %.2f s", self.clock.now() - started)
             if not self.motors_stopped_for_fault:

@@ -155,7 +155,15 @@ def test_injected_faults_are_counted_published_and_survived(
     assert final["errors"] == []
     kinds = {d.split(":")[0] for e, d in zip(final["events"], final["details"], strict=True)
              if e == "link_fault"}  # fmt: skip
-    assert {"junk", "timeout", "banner", "closed"} <= kinds | {"truncated"}, kinds
+    assert {"junk", "timeout", "banner"} <= kinds | {"truncated"}, kinds
+    # The vanish is seen one of two ways. If serve holds the port when the device goes, its
+    # read fails: a "closed" link fault. If a run of failed ticks had serve reopening the port
+    # just then (its first backoff pauses are far shorter than the 0.5 s the device is gone),
+    # the attempts to open the vanished path fail, and serve warns of each; the bus already
+    # had that link_lost.  (The second, once in two full runs on a loaded 2-core machine, was
+    # this test's flake while it required "closed".)
+    assert "closed" in kinds or "reopen failed: closed: cannot open serial port" in err, (
+        kinds, err[-2000:])  # fmt: skip
     assert "link_lost" in final["events"] and "link_regained" in final["events"]
     # the learner saw only good ticks and went on learning after the port came back
     states_after = final["seen"]["state"]

@@ -41,7 +41,7 @@ what was injected, by kind.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -510,10 +510,7 @@ class SimulatedFirmware:
     def reappear(self) -> None:
         """Undo a vanish (the pty process's ``reappear_after``): the device is back."""
         self.vanished = False
-        self.faults = FaultPlan(
-            **{f.name: getattr(self.faults, f.name) for f in fields(self.faults)}
-            | {"vanish_after": None}
-        )
+        self.faults = replace(self.faults, vanish_after=None)
 
     # --- state ------------------------------------------------------------------------------
 

@@ -151,3 +151,34 @@ if [[ -z $only || goal_by_pose == *$only* ]]; then
         done
     done > $R/ceiling/probes/goal_by_pose.txt 2>&1
 fi
+if [[ -z $only || route_decided == *$only* ]]; then
+    # section 14: when PS decides the searched route's states (the route is that of
+    # ceiling/search_default_b1_g150.txt's policy; the search itself is not rerun here)
+    echo "== $R/route_decided" >&2
+    ROUTE=0:forward,81:forward,1:forward,82:turn_right,84:turn_right
+    RD="../../.venv/bin/python route_decided.py --route $ROUTE"
+    (cd tests/benchmarks && O=../../$R/route_decided &&
+        $RD > $O/default.txt &&
+        $RD --threshold 0.3 > $O/default_threshold_0.3.txt &&
+        ../../.venv/bin/python route_decided.py --route 0:forward,81:forward \
+            > $O/default_0_81.txt &&
+        $RD --set learner.decay_on=rule_change > $O/decay_on_rule_change.txt &&
+        $RD --set learner.trace=loop_free > $O/trace_loop_free.txt &&
+        $RD --set learner.decay=0.95 > $O/decay_0.95.txt &&
+        $RD --set learner.decay=0.965 > $O/decay_0.965.txt)
+    $KR experiment --quiet --no-plots --sweep learner.decay=0.9,0.95,0.965 \
+        --methods profit_sharing,partition --out $R/route_decided/decay_5000 > /dev/null
+    H=$R/ceiling/search_default_b1_g150_hold_states.txt
+    {
+        echo "# PS started from the searched policy (search_default_b1_g150_mu.npy, today's" \
+            "default room and calibration) in some base states only, w0 elsewhere; default" \
+            "room, 20 runs x 5000 steps, seed 0"
+        echo "# cd tests/benchmarks && ../../.venv/bin/python policy_search.py --load" \
+            "../../docs/results/ceiling/search_default_b1_g150_mu.npy --hold-states STATES"
+        for s in 0 81 0,81 1,82,84 0,81,1,82,84; do
+            (cd tests/benchmarks && ../../.venv/bin/python policy_search.py \
+                --load ../../docs/results/ceiling/search_default_b1_g150_mu.npy \
+                --hold-states $s | grep 'only (w0')
+        done
+    } > $H
+fi

@@ -1,0 +1,301 @@
+"""How many goals, and which, it takes On-line PS to decide a route's states together.
+
+Section 10 of ``docs/results/README.md`` found that On-line PS started from a searched policy
+in five base states only (a route: forward in 0 and 81, a right turn in 82, 84 and 1; w0
+elsewhere) takes off (+3620.6), while started from it in state 81 alone it does not.  This
+measures, in runs of PS from w0 (the experiment's loop and seeds, ``--runs`` x ``--steps``),
+whether and when PS itself comes to prefer the route's action in all the route's states at
+once, and what the goals do to those states on the way:
+
+* the route is ``--route STATE:ACTION,...`` (the searched policy's choices, read from
+  ``policy_search.py --compare``), or ``--states S1,S2`` with ``--load mu.npy`` (each state's
+  most likely action in ``softmax(mu)``);
+* a state is *decided* while Eq. 1 gives its route action a probability of at least
+  ``--threshold`` (default 0.5: more likely than the other three together); the route is
+  decided together at the first goal after which every route state is;
+* for every goal, which route states its credit reached (the trace held a rule there), and
+  whether the largest credit there went to the route's action;
+* the goal rate, per 1000 steps, before and after the route is decided together.
+
+Nothing here is a default of the learner or the room, and nothing is tuned: it reads what PS
+does.  From ``tests/benchmarks``:
+
+    ../../.venv/bin/python route_decided.py --arena default \\
+        --route 0:forward,81:forward,82:turn_right,84:turn_right,1:turn_right
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import time
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from _machine import cpu_model
+
+from khepera_rt.client import ACTION_NAMES
+from khepera_rt.config import Config, with_overrides
+from khepera_rt.experiment import batched
+from khepera_rt.experiment.run import ExperimentSpec, make_specs
+from khepera_rt.experiment.stats import ci_half_width
+
+N_BASE = 162
+GOAL_NUMBERS = (1, 2, 3, 5, 10, 20, 40)
+"""The goals after which the route's probabilities are printed."""
+
+
+@dataclass
+class Goal:
+    """One goal of a run: its tick, the route's P(action | state) right after its credit,
+    and for each route state what its credit there did (None: it did not reach the state;
+    True: its largest credit there went to the route's action)."""
+
+    tick: int
+    p_route: list[float]
+    toward: list[bool | None]
+    top: list[float] = field(default_factory=list)
+    """For each route state, the largest credit this goal gave a rule there (weight units)."""
+    gain: list[float] = field(default_factory=list)
+    """For each route state, this goal's :func:`margin` of its credit there."""
+
+
+@dataclass
+class RunRecord:
+    goals: list[Goal] = field(default_factory=list)
+    p_end: list[float] = field(default_factory=list)
+    goal_credit: np.ndarray | None = None
+    """The sum of the goals' credits to the base states' rules (162 x 4), weight units."""
+    w_end: np.ndarray | None = None
+    """The base states' weights at the end: ``w_end - w0 - goal_credit`` is what the
+    penalties (obstacle and turning) did to them."""
+
+
+def margin(w: np.ndarray, action: int) -> float:
+    """``w(s, a) - mean of w(s, b) over the other three b``: linear in ``w``, so the margin at
+    the end splits exactly into what the goals and what the penalties gave."""
+    others = [b for b in range(len(w)) if b != action]
+    return float(w[action] - np.mean(w[others]))
+
+
+class RouteHooks:
+    """:class:`khepera_rt.experiment.batched.LockstepHooks` that read the learners at each
+    goal (after its credit, before the robot is put back)."""
+
+    def __init__(self, route: Sequence[tuple[int, int]]) -> None:
+        self.route = list(route)
+        self.agents: Sequence[Any] = ()
+        self.records: list[RunRecord] = []
+
+    def start(self, agents: Sequence[Any]) -> None:
+        self.agents = agents
+        self.records = [RunRecord() for _ in agents]
+
+    def before_tick(self, k: int) -> None:
+        return None
+
+    def p_route(self, robot: int) -> list[float]:
+        agent = self.agents[robot]
+        return [agent.probabilities(s)[a] for s, a in self.route]
+
+    def after_goal(self, robot: int, k: int) -> None:
+        credit = self.agents[robot].last_goal_credit
+        record = self.records[robot]
+        if credit is not None:
+            rows = credit[: record_rows(credit)]
+            record.goal_credit = rows.copy() if record.goal_credit is None else (
+                record.goal_credit + rows)  # fmt: skip
+        toward: list[bool | None] = []
+        top, gain = [], []
+        for s, a in self.route:
+            row = np.zeros(4) if credit is None else credit[s]
+            top.append(float(row.max()))
+            gain.append(margin(row, a))
+            toward.append(None if not np.any(row > 0) else bool(int(np.argmax(row)) == a))
+        record.goals.append(Goal(k + 1, self.p_route(robot), toward, top, gain))
+
+    def finish(self) -> None:
+        for i, record in enumerate(self.records):
+            record.p_end = self.p_route(i)
+            record.w_end = np.array(self.agents[i].weights[:N_BASE], dtype=float)
+
+
+def record_rows(credit: np.ndarray) -> int:
+    return min(N_BASE, credit.shape[0])
+
+
+def parse_route(text: str) -> list[tuple[int, int]]:
+    """``"0:forward,81:turn_right"`` -> ``[(0, 0), (81, 2)]``, with a clear error."""
+    route = []
+    for item in text.split(","):
+        state, sep, action = item.strip().partition(":")
+        if not sep or not state.isdigit() or action not in ACTION_NAMES:
+            raise SystemExit(
+                f"--route: {item!r} is not STATE:ACTION with ACTION one of {ACTION_NAMES}"
+            )
+        if not 0 <= int(state) < N_BASE:
+            raise SystemExit(f"--route: state {state} is not a base state 0..161")
+        route.append((int(state), ACTION_NAMES.index(action)))
+    return route
+
+
+def decided_at(goals: list[Goal], threshold: float) -> int | None:
+    """The 1-based goal after which every route state was decided, None if none was."""
+    for n, g in enumerate(goals, 1):
+        if min(g.p_route) >= threshold:
+            return n
+    return None
+
+
+def last_decided(goals: list[Goal], threshold: float) -> int | None:
+    """At the route's deciding goal, the route index of the state that was decided last (the
+    one still under ``threshold`` after the goal before); None if the route was never
+    decided together, or was decided at the first goal."""
+    n = decided_at(goals, threshold)
+    if n is None or n == 1:
+        return None
+    before = goals[n - 2].p_route
+    under = [j for j, p in enumerate(before) if p < threshold]
+    return under[0] if len(under) == 1 else -1
+
+
+def rate(goals: int, ticks: int) -> float:
+    return 1000.0 * goals / ticks if ticks > 0 else float("nan")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--arena", default="default")
+    parser.add_argument("--runs", type=int, default=20)
+    parser.add_argument("--steps", type=int, default=20000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--method", default="profit_sharing",
+                        choices=("profit_sharing", "partition"))  # fmt: skip
+    parser.add_argument("--route", default="", metavar="STATE:ACTION,...")
+    parser.add_argument("--states", default="", metavar="S1,S2,...",
+                        help="with --load: the route's states, their actions from mu")  # fmt: skip
+    parser.add_argument("--load", default=None, help="mu (162 x 4) .npy of policy_search.py")
+    parser.add_argument("--threshold", type=float, default=0.5)
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
+    args = parser.parse_args(argv)
+    if args.route:
+        route = parse_route(args.route)
+    elif args.states and args.load:
+        mu = np.load(args.load)
+        route = [(int(s), int(np.argmax(mu[int(s)]))) for s in args.states.split(",")]
+    else:
+        parser.error("give --route, or --states with --load")
+    if not 0 < args.threshold < 1:
+        parser.error(f"--threshold {args.threshold} is not in (0, 1)")
+    sets = dict(s.split("=", 1) for s in args.set)
+    config = with_overrides(Config(), {"sim.arena": args.arena, **sets})
+    specs = make_specs(ExperimentSpec(runs=args.runs, steps=args.steps, seed=args.seed,
+                                      config=config, methods=(args.method,)))  # fmt: skip
+    hooks = RouteHooks(route)
+    t0 = time.perf_counter()
+    results = batched.run_batch(specs, hooks=hooks)
+    hooks.finish()
+    seconds = time.perf_counter() - t0
+    names = [f"{s}:{ACTION_NAMES[a]}" for s, a in route]
+    th = args.threshold
+    print(f"# {args.method} from w0, arena {args.arena}, {args.runs} x {args.steps} steps, "
+          f"seed {args.seed}, sets {sets or 'none'} ({cpu_model()}, {seconds:.0f} s)")  # fmt: skip
+    print(f"# the route: {', '.join(names)}; a state is decided while P(route action) >= {th}")
+    records = hooks.records
+    all_goals = [g for r in records for g in r.goals]
+    per_run = np.array([r.goals for r in results], dtype=float)
+    half = float(ci_half_width(per_run)) if len(per_run) > 1 else float("nan")
+    print(f"\ngoals a run {per_run.mean():.2f} +- {half:.2f} (95 % t interval; "
+          f"{len(all_goals)} goals in all)")  # fmt: skip
+    print("\nper route state: goals whose credit reached it | of those, the largest credit "
+          "to the route action | a goal's largest credit there, median (tau ln 10, which "
+          "makes a rule ten times as likely) | a goal's margin there (the route action "
+          "against the others' mean), median [quartiles] | P(route action) at the end: "
+          "median, runs >= threshold")  # fmt: skip
+    for j, name in enumerate(names):
+        reached = [g for g in all_goals if g.toward[j] is not None]
+        ends = [r.p_end[j] for r in records]
+        tops = [g.top[j] for g in reached] or [0.0]
+        q1, q2, q3 = np.percentile([g.gain[j] for g in reached] or [0.0], [25, 50, 75])
+        print(f"  {name:>15}: {len(reached):4d} of {len(all_goals)} | "
+              f"{sum(bool(g.toward[j]) for g in reached):4d} | "
+              f"{statistics.median(tops):6.1f} ({config.learner.tau * math.log(10):.1f}) | "
+              f"{q2:+6.1f} [{q1:+.1f}, {q3:+.1f}] | {statistics.median(ends):.2f}, "
+              f"{sum(p >= th for p in ends)} of {len(records)}")  # fmt: skip
+    learner = config.learner
+    if learner.trace == "replacing" and learner.decay_on == "every_step":
+        # the replacing trace decayed every tick holds decay**(ticks since the rule was last
+        # taken), so a goal's largest credit in a state tells how long ago the robot left it
+        reward = config.reward.goal_reward
+        print("ticks from the robot's last tick in the state to the goal (from the largest "
+              "credit: ln(credit / reward) / ln(decay)), median over the goals that reached it:"
+              )  # fmt: skip
+        since = []
+        for j, name in enumerate(names):
+            tops = [g.top[j] for g in all_goals if g.top[j] > 0]
+            ago = [math.log(t / reward) / math.log(learner.decay) + 0.0 for t in tops]
+            since.append(f"{name} {statistics.median(ago):.0f}" if ago else f"{name} -")
+        print("  " + ", ".join(since))
+    w0 = config.learner.w0
+    print("\nthe margin w(s, route action) - mean w(s, other actions) at the end, median of the "
+          "runs: all | what the goals gave | what the penalties gave (weight units; tau = "
+          f"{config.learner.tau:g})")  # fmt: skip
+    for name, (s, a) in zip(names, route, strict=True):
+        total, goals, penalties = [], [], []
+        for r in records:
+            assert r.w_end is not None
+            g = np.zeros(4) if r.goal_credit is None else r.goal_credit[s]
+            total.append(margin(r.w_end[s], a))
+            goals.append(margin(g, a))
+            penalties.append(margin(r.w_end[s] - w0 - g, a))
+        medians = [statistics.median(xs) for xs in (total, goals, penalties)]
+        print(f"  {name:>15}: " + " | ".join(f"{m:+8.1f}" for m in medians))
+    print("\nP(route action) right after goal n, median over the runs with n goals or more:")
+    print("   n runs | " + " ".join(f"{name:>15}" for name in names))
+    for n in GOAL_NUMBERS:
+        rows = [r.goals[n - 1].p_route for r in records if len(r.goals) >= n]
+        if rows:
+            cells = " ".join(f"{statistics.median(col):15.2f}" for col in zip(*rows, strict=True))
+            print(f"{n:4d} {len(rows):4d} | {cells}")
+    # run index -> the goal number at which its route was decided together
+    decided = {i: m for i, r in enumerate(records) if (m := decided_at(r.goals, th)) is not None}
+    print(f"\nruns in which the route was decided together at some goal: {len(decided)} of "
+          f"{len(records)}")  # fmt: skip
+    if decided:
+        ns = list(decided.values())
+        ticks = [records[i].goals[n - 1].tick for i, n in decided.items()]
+        print(f"  at goal number: median {statistics.median(ns)}, range {min(ns)}-{max(ns)}; "
+              f"at tick: median {statistics.median(ticks):.0f}")  # fmt: skip
+        last = Counter(last_decided(records[i].goals, th) for i in decided)
+        label = {None: "all at the first goal", -1: "several at once"}
+        print("  the state decided last: " + ", ".join(
+            f"{label[k] if k is None or k < 0 else names[k]}: {v}"
+            for k, v in last.most_common()))  # fmt: skip
+        still = sum(min(records[i].p_end) >= th for i in decided)
+        print(f"  still decided together at the end: {still} of {len(decided)}")
+    print("\ngoal rate a 1000 steps (per run, then the median): before the route was decided | "
+          "after it; runs never decided: the whole run")  # fmt: skip
+    before, after = [], []
+    for i, n in decided.items():
+        tick = records[i].goals[n - 1].tick
+        before.append(rate(n, tick))
+        after.append(rate(len(records[i].goals) - n, args.steps - tick))
+    never = [rate(len(r.goals), args.steps) for i, r in enumerate(records) if i not in decided]
+    if decided:
+        print(f"  decided runs: {statistics.median(before):.2f} | {statistics.median(after):.2f}")
+    if never:
+        print(f"  never decided: {statistics.median(never):.2f} ({len(never)} runs)")
+    print("\nrun goals | goal at which the route was decided (tick) | P(route action) at the end")
+    for i, (r, res) in enumerate(zip(records, results, strict=True)):
+        got = decided.get(i)
+        at = "-" if got is None else f"{got} ({r.goals[got - 1].tick})"
+        print(f"{i:3d} {res.goals:5d} | {at:>14} | " + " ".join(f"{p:.2f}" for p in r.p_end))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
