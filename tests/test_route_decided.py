@@ -71,6 +71,16 @@ def test_the_hooks_read_each_goals_credit_and_the_learners_probabilities(near_la
         assert ticks == sorted(ticks) and all(1 <= t <= 400 for t in ticks)
         for goal in record.goals:
             assert all(0.0 <= p <= 1.0 for p in goal.p_route)
+            # the counted ticks agree with the credit: under the default trace (replacing,
+            # decayed every tick, cleared at a goal) a rule's credit is 200 * 0.9^k, k the
+            # ticks since it was last taken, so the largest one in a state is the last
+            # visit's
+            for since, top in zip(goal.since, goal.top, strict=True):
+                if since is None:
+                    assert top == 0.0
+                else:
+                    assert top == pytest.approx(200.0 * 0.9**since, rel=1e-9)
+            assert goal.lamp_ahead >= 0
         # at the end the probabilities are the learner's own (Eq. 1 of its weights)
         assert record.p_end == pytest.approx([agent.probabilities(s)[a] for s, a in route])
         # the goals' credits, summed at each goal, are all that raised a weight: what is left
@@ -80,6 +90,7 @@ def test_the_hooks_read_each_goals_credit_and_the_learners_probabilities(near_la
             assert record.goal_credit is not None and record.goal_credit.min() >= 0.0
             rest = record.w_end - config.learner.w0 - record.goal_credit
             assert rest.max() <= 1e-9 and record.goal_credit.max() > 0.0
+    assert any(t is not None for r in hooks.records for g in r.goals for t in g.since)
     # a goal's credit moves the route's probabilities off Eq. 1's uniform start
     ps = [p for r in hooks.records for g in r.goals for p in g.p_route]
     assert any(abs(p - 0.25) > 0.05 for p in ps)

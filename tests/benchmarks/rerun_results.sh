@@ -165,10 +165,16 @@ if [[ -z $only || route_decided == *$only* ]]; then
         $RD --set learner.decay_on=rule_change > $O/decay_on_rule_change.txt &&
         $RD --set learner.trace=loop_free > $O/trace_loop_free.txt &&
         $RD --set learner.decay=0.95 > $O/decay_0.95.txt &&
-        $RD --set learner.decay=0.965 > $O/decay_0.965.txt)
+        $RD --set learner.decay=0.965 > $O/decay_0.965.txt &&
+        $RD --steps 100000 > $O/default_100k.txt)
+    rm -rf $R/route_decided/decay_5000
     $KR experiment --quiet --no-plots --sweep learner.decay=0.9,0.95,0.965 \
         --methods profit_sharing,partition --out $R/route_decided/decay_5000 > /dev/null
+fi
+if [[ -z $only || hold_states == *$only* || ceiling == *$only* ]]; then
+    # section 14: PS started from the searched policy in some of its route's states
     H=$R/ceiling/search_default_b1_g150_hold_states.txt
+    echo "== $H" >&2
     {
         echo "# PS started from the searched policy (search_default_b1_g150_mu.npy, today's" \
             "default room and calibration) in some base states only, w0 elsewhere; default" \

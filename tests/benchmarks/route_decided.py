@@ -1,8 +1,9 @@
 """How many goals, and which, it takes On-line PS to decide a route's states together.
 
-Section 10 of ``docs/results/README.md`` found that On-line PS started from a searched policy
-in five base states only (a route: forward in 0 and 81, a right turn in 82, 84 and 1; w0
-elsewhere) takes off (+3620.6), while started from it in state 81 alone it does not.  This
+Sections 10 and 14 of ``docs/results/README.md`` found that On-line PS started from a searched
+policy in five base states only (a route: in today's default room forward in 0, 81 and 1 and a
+right turn in 82 and 84; w0 elsewhere) takes off (+2848.5), while started from it in state 81
+alone it does not.  This
 measures, in runs of PS from w0 (the experiment's loop and seeds, ``--runs`` x ``--steps``),
 whether and when PS itself comes to prefer the route's action in all the route's states at
 once, and what the goals do to those states on the way:
@@ -21,7 +22,7 @@ Nothing here is a default of the learner or the room, and nothing is tuned: it r
 does.  From ``tests/benchmarks``:
 
     ../../.venv/bin/python route_decided.py --arena default \\
-        --route 0:forward,81:forward,82:turn_right,84:turn_right,1:turn_right
+        --route 0:forward,81:forward,1:forward,82:turn_right,84:turn_right
 """
 
 from __future__ import annotations
@@ -45,6 +46,8 @@ from khepera_rt.experiment.run import ExperimentSpec, make_specs
 from khepera_rt.experiment.stats import ci_half_width
 
 N_BASE = 162
+LAMP_NOT_AHEAD = 81
+"""Base states from here on have Table 1's y5 = 1: the front light pair reads 400 or more."""
 GOAL_NUMBERS = (1, 2, 3, 5, 10, 20, 40)
 """The goals after which the route's probabilities are printed."""
 
@@ -62,6 +65,14 @@ class Goal:
     """For each route state, the largest credit this goal gave a rule there (weight units)."""
     gain: list[float] = field(default_factory=list)
     """For each route state, this goal's :func:`margin` of its credit there."""
+    since: list[int | None] = field(default_factory=list)
+    """For each route state, the ticks from the robot's last tick there to the goal's action
+    (0: the goal was reached from it), None if the episode never went there."""
+    lamp_ahead: int = 0
+    """The ticks the lamp had been ahead (base states 0-80, Table 1's y5 = 0) without a break
+    up to the goal's action; the episode's whole length if it never was not."""
+    whole_episode: bool = False
+    """The lamp was ahead on every tick of the episode."""
 
 
 @dataclass
@@ -90,13 +101,37 @@ class RouteHooks:
         self.route = list(route)
         self.agents: Sequence[Any] = ()
         self.records: list[RunRecord] = []
+        # per robot, within the current episode: the last tick in each route state, the last
+        # tick with the lamp not ahead, the episode's first tick (-1: none yet)
+        self._last_in: list[list[int]] = []
+        self._last_dark: list[int] = []
+        self._start: list[int] = []
 
     def start(self, agents: Sequence[Any]) -> None:
         self.agents = agents
         self.records = [RunRecord() for _ in agents]
+        self._last_in = [[-1] * len(self.route) for _ in agents]
+        self._last_dark = [-1] * len(agents)
+        self._start = [-1] * len(agents)
 
     def before_tick(self, k: int) -> None:
-        return None
+        """Note where each robot acted on tick ``k - 1``.  The learner's current base state
+        is private to :class:`khepera_rt.learn.agent.Agent` (read here, as the diagnosis
+        scripts read it); it is -1 right after a goal's reset, where an episode starts."""
+        states = [s for s, _ in self.route]
+        for i, agent in enumerate(self.agents):
+            base = agent._cur_base
+            if base < 0:
+                self._last_in[i] = [-1] * len(states)
+                self._last_dark[i] = -1
+                self._start[i] = -1
+                continue
+            if self._start[i] < 0:
+                self._start[i] = k - 1
+            if base in states:
+                self._last_in[i][states.index(base)] = k - 1
+            if base >= LAMP_NOT_AHEAD:
+                self._last_dark[i] = k - 1
 
     def p_route(self, robot: int) -> list[float]:
         agent = self.agents[robot]
@@ -116,7 +151,15 @@ class RouteHooks:
             top.append(float(row.max()))
             gain.append(margin(row, a))
             toward.append(None if not np.any(row > 0) else bool(int(np.argmax(row)) == a))
-        record.goals.append(Goal(k + 1, self.p_route(robot), toward, top, gain))
+        # the goal's action was taken on tick k - 1 (its reward is read on tick k)
+        acted = k - 1
+        since = [None if t < 0 else acted - t for t in self._last_in[robot]]
+        dark = self._last_dark[robot]
+        whole = dark < 0
+        ahead = acted - self._start[robot] + 1 if whole else acted - dark
+        record.goals.append(
+            Goal(k + 1, self.p_route(robot), toward, top, gain, since, ahead, whole)
+        )
 
     def finish(self) -> None:
         for i, record in enumerate(self.records):
@@ -226,20 +269,24 @@ def main(argv: list[str] | None = None) -> int:
               f"{statistics.median(tops):6.1f} ({config.learner.tau * math.log(10):.1f}) | "
               f"{q2:+6.1f} [{q1:+.1f}, {q3:+.1f}] | {statistics.median(ends):.2f}, "
               f"{sum(p >= th for p in ends)} of {len(records)}")  # fmt: skip
-    learner = config.learner
-    if learner.trace == "replacing" and learner.decay_on == "every_step":
-        # the replacing trace decayed every tick holds decay**(ticks since the rule was last
-        # taken), so a goal's largest credit in a state tells how long ago the robot left it
-        reward = config.reward.goal_reward
-        print("ticks from the robot's last tick in the state to the goal (from the largest "
-              "credit: ln(credit / reward) / ln(decay)), median over the goals that reached it:"
-              )  # fmt: skip
-        since = []
-        for j, name in enumerate(names):
-            tops = [g.top[j] for g in all_goals if g.top[j] > 0]
-            ago = [math.log(t / reward) / math.log(learner.decay) + 0.0 for t in tops]
-            since.append(f"{name} {statistics.median(ago):.0f}" if ago else f"{name} -")
-        print("  " + ", ".join(since))
+    print("ticks from the robot's last tick in the state to the goal's action (counted), "
+          "median [quartiles] over the goals whose episode went there:")  # fmt: skip
+    counted = []
+    for j, name in enumerate(names):
+        ago = [t for g in all_goals if (t := g.since[j]) is not None]
+        if ago:
+            q1, q2, q3 = np.percentile(ago, [25, 50, 75])
+            counted.append(f"{name} {q2:.0f} [{q1:.0f}, {q3:.0f}] ({len(ago)} goals)")
+        else:
+            counted.append(f"{name} -")
+    print("  " + "; ".join(counted))
+    if all_goals:
+        ahead = [g.lamp_ahead for g in all_goals]
+        q1, q2, q3 = np.percentile(ahead, [25, 50, 75])
+        whole = sum(g.whole_episode for g in all_goals)
+        print(f"the lamp ahead without a break up to the goal's action (base states 0-80): "
+              f"median {q2:.0f} ticks [{q1:.0f}, {q3:.0f}]; on the whole episode in {whole} "
+              f"of {len(all_goals)} goals")  # fmt: skip
     w0 = config.learner.w0
     print("\nthe margin w(s, route action) - mean w(s, other actions) at the end, median of the "
           "runs: all | what the goals gave | what the penalties gave (weight units; tau = "
