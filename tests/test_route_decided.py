@@ -81,6 +81,14 @@ def test_the_hooks_read_each_goals_credit_and_the_learners_probabilities(near_la
                 else:
                     assert top == pytest.approx(200.0 * 0.9**since, rel=1e-9)
             assert goal.lamp_ahead >= 0
+            # the ticks after the last one in state 81 (route index 1), counted by kind, add
+            # up to the ticks since it, counted apart
+            if goal.since[1] is None:
+                assert goal.after_81 is None
+            else:
+                assert goal.after_81 is not None
+                ahead, dark, views = goal.after_81
+                assert ahead + dark == goal.since[1] and 0 <= views <= ahead
         # at the end the probabilities are the learner's own (Eq. 1 of its weights)
         assert record.p_end == pytest.approx([agent.probabilities(s)[a] for s, a in route])
         # the goals' credits, summed at each goal, are all that raised a weight: what is left

@@ -73,6 +73,11 @@ class Goal:
     up to the goal's action; the episode's whole length if it never was not."""
     whole_episode: bool = False
     """The lamp was ahead on every tick of the episode."""
+    after_81: tuple[int, int, int] | None = None
+    """Between the robot's last tick in state 81 (nothing near, the lamp not ahead) and the
+    goal's action: the ticks with the lamp ahead (base states 0-80), the ticks in the other
+    lamp-not-ahead states (82-161), and how many times the lamp came into view; None if the
+    episode never was in 81."""
 
 
 @dataclass
@@ -106,6 +111,10 @@ class RouteHooks:
         self._last_in: list[list[int]] = []
         self._last_dark: list[int] = []
         self._start: list[int] = []
+        # per robot, since its last tick in state 81: [lamp-ahead ticks, other dark ticks,
+        # times the lamp came into view], None before it was in 81 in this episode
+        self._since_81: list[list[int] | None] = []
+        self._was_dark: list[bool] = []
 
     def start(self, agents: Sequence[Any]) -> None:
         self.agents = agents
@@ -113,6 +122,8 @@ class RouteHooks:
         self._last_in = [[-1] * len(self.route) for _ in agents]
         self._last_dark = [-1] * len(agents)
         self._start = [-1] * len(agents)
+        self._since_81 = [None] * len(agents)
+        self._was_dark = [True] * len(agents)
 
     def before_tick(self, k: int) -> None:
         """Note where each robot acted on tick ``k - 1``.  The learner's current base state
@@ -125,13 +136,26 @@ class RouteHooks:
                 self._last_in[i] = [-1] * len(states)
                 self._last_dark[i] = -1
                 self._start[i] = -1
+                self._since_81[i] = None
+                self._was_dark[i] = True
                 continue
             if self._start[i] < 0:
                 self._start[i] = k - 1
             if base in states:
                 self._last_in[i][states.index(base)] = k - 1
-            if base >= LAMP_NOT_AHEAD:
+            dark = base >= LAMP_NOT_AHEAD
+            if dark:
                 self._last_dark[i] = k - 1
+            tally = self._since_81[i]
+            if base == LAMP_NOT_AHEAD:
+                self._since_81[i] = [0, 0, 0]
+            elif tally is not None:
+                if dark:
+                    tally[1] += 1
+                else:
+                    tally[0] += 1
+                    tally[2] += self._was_dark[i]
+            self._was_dark[i] = dark
 
     def p_route(self, robot: int) -> list[float]:
         agent = self.agents[robot]
@@ -157,8 +181,10 @@ class RouteHooks:
         dark = self._last_dark[robot]
         whole = dark < 0
         ahead = acted - self._start[robot] + 1 if whole else acted - dark
+        tally = self._since_81[robot]
+        after_81 = None if tally is None else (tally[0], tally[1], tally[2])
         record.goals.append(
-            Goal(k + 1, self.p_route(robot), toward, top, gain, since, ahead, whole)
+            Goal(k + 1, self.p_route(robot), toward, top, gain, since, ahead, whole, after_81)
         )
 
     def finish(self) -> None:
@@ -287,6 +313,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"the lamp ahead without a break up to the goal's action (base states 0-80): "
               f"median {q2:.0f} ticks [{q1:.0f}, {q3:.0f}]; on the whole episode in {whole} "
               f"of {len(all_goals)} goals")  # fmt: skip
+        tallies = [g.after_81 for g in all_goals if g.after_81 is not None]
+        if tallies:
+            cols = [np.percentile([t[c] for t in tallies], [25, 50, 75]) for c in range(3)]
+            parts = [f"{q[1]:.0f} [{q[0]:.0f}, {q[2]:.0f}]" for q in cols]
+            print(f"from the robot's last tick in state 81 to the goal's action, median "
+                  f"[quartiles] over {len(tallies)} goals: ticks with the lamp ahead "
+                  f"{parts[0]}, ticks in the other lamp-not-ahead states (82-161) {parts[1]}, "
+                  f"times the lamp came into view {parts[2]}")  # fmt: skip
     w0 = config.learner.w0
     print("\nthe margin w(s, route action) - mean w(s, other actions) at the end, median of the "
           "runs: all | what the goals gave | what the penalties gave (weight units; tau = "
