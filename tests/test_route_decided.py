@@ -26,6 +26,8 @@ def test_a_route_is_parsed_and_a_bad_one_is_refused_by_name() -> None:
         route_decided.parse_route("0:fwd")
     with pytest.raises(SystemExit, match="state 162 is not a base state"):
         route_decided.parse_route("162:forward")
+    with pytest.raises(SystemExit, match="--states: state 999 is not a base state"):
+        route_decided.parse_route("999:forward", "--states")
 
 
 def test_the_route_is_decided_at_the_first_goal_that_decides_every_state() -> None:

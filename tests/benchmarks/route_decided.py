@@ -48,6 +48,9 @@ from khepera_rt.experiment.stats import ci_half_width
 N_BASE = 162
 LAMP_NOT_AHEAD = 81
 """Base states from here on have Table 1's y5 = 1: the front light pair reads 400 or more."""
+NOTHING_NEAR_DARK = 81
+"""The base state y = (0, 0, 0, 0, 1): nothing near, the lamp not ahead (by Table 1's
+numbering, the first of the lamp-not-ahead states)."""
 GOAL_NUMBERS = (1, 2, 3, 5, 10, 20, 40)
 """The goals after which the route's probabilities are printed."""
 
@@ -147,7 +150,7 @@ class RouteHooks:
             if dark:
                 self._last_dark[i] = k - 1
             tally = self._since_81[i]
-            if base == LAMP_NOT_AHEAD:
+            if base == NOTHING_NEAR_DARK:
                 self._since_81[i] = [0, 0, 0]
             elif tally is not None:
                 if dark:
@@ -165,9 +168,9 @@ class RouteHooks:
         credit = self.agents[robot].last_goal_credit
         record = self.records[robot]
         if credit is not None:
-            rows = credit[: record_rows(credit)]
-            record.goal_credit = rows.copy() if record.goal_credit is None else (
-                record.goal_credit + rows)  # fmt: skip
+            # last_goal_credit holds the base states' rows only (Table 1's 162)
+            record.goal_credit = credit.copy() if record.goal_credit is None else (
+                record.goal_credit + credit)  # fmt: skip
         toward: list[bool | None] = []
         top, gain = [], []
         for s, a in self.route:
@@ -193,21 +196,18 @@ class RouteHooks:
             record.w_end = np.array(self.agents[i].weights[:N_BASE], dtype=float)
 
 
-def record_rows(credit: np.ndarray) -> int:
-    return min(N_BASE, credit.shape[0])
-
-
-def parse_route(text: str) -> list[tuple[int, int]]:
-    """``"0:forward,81:turn_right"`` -> ``[(0, 0), (81, 2)]``, with a clear error."""
+def parse_route(text: str, flag: str = "--route") -> list[tuple[int, int]]:
+    """``"0:forward,81:turn_right"`` -> ``[(0, 0), (81, 2)]``, with a clear error that names
+    ``flag``."""
     route = []
     for item in text.split(","):
         state, sep, action = item.strip().partition(":")
         if not sep or not state.isdigit() or action not in ACTION_NAMES:
             raise SystemExit(
-                f"--route: {item!r} is not STATE:ACTION with ACTION one of {ACTION_NAMES}"
+                f"{flag}: {item!r} is not STATE:ACTION with ACTION one of {ACTION_NAMES}"
             )
         if not 0 <= int(state) < N_BASE:
-            raise SystemExit(f"--route: state {state} is not a base state 0..161")
+            raise SystemExit(f"{flag}: state {state} is not a base state 0..161")
         route.append((int(state), ACTION_NAMES.index(action)))
     return route
 
@@ -255,7 +255,12 @@ def main(argv: list[str] | None = None) -> int:
         route = parse_route(args.route)
     elif args.states and args.load:
         mu = np.load(args.load)
-        route = [(int(s), int(np.argmax(mu[int(s)]))) for s in args.states.split(",")]
+        if mu.shape != (N_BASE, len(ACTION_NAMES)):
+            parser.error(f"--load {args.load}: mu has shape {mu.shape}, not (162, 4)")
+        states = parse_route(
+            ",".join(f"{s.strip()}:forward" for s in args.states.split(",")), "--states"
+        )
+        route = [(s, int(np.argmax(mu[s]))) for s, _ in states]
     else:
         parser.error("give --route, or --states with --load")
     if not 0 < args.threshold < 1:
