@@ -196,12 +196,14 @@ if [[ -z $only || hold_states == *$only* || ceiling == *$only* ]]; then
 fi
 if [[ -z $only || exit_81 == *$only* ]]; then
     # section 15: the rule that left state 81 before each goal, PS and Random, in the default
-    # room and the 16 family rooms (today's defaults), and a table of them; then states 0
-    # and 81 held (forward or a right turn in 81) in three family rooms
+    # room and the 16 family rooms (today's defaults, in the rooms rescaled for them:
+    # room_family_b1_g150/rooms; section 15 first ran section 12's rooms, rescaled for the
+    # previous calibration, by mistake: section 16 corrects it), and a table of them; then
+    # states 0 and 81 held (forward or a right turn in 81) in three family rooms
     E=$R/route_decided/exit_81
     echo "== $E" >&2
     (cd tests/benchmarks && O=../../$E &&
-        for f in ../../$R/room_family/rooms/family-*.toml default; do
+        for f in ../../$R/room_family_b1_g150/rooms/family-*.toml default; do
             n=$(basename $f .toml)
             for m in profit_sharing random; do
                 ../../.venv/bin/python route_decided.py --arena $f --route 0:forward,81:forward \
@@ -226,7 +228,7 @@ if [[ -z $only || exit_81 == *$only* ]]; then
             for room in family-006 family-001 family-000; do
                 for a in forward turn_right; do
                     ../../.venv/bin/python policy_search.py \
-                        --arena ../../$R/room_family/rooms/$room.toml \
+                        --arena ../../$R/room_family_b1_g150/rooms/$room.toml \
                         --load ../../$R/ceiling/search_default_b1_g150_mu.npy \
                         --hold-states 0,81 --hold-as 81:$a | grep 'only (w0' | sed "s/^/$room: /"
                 done
@@ -238,9 +240,36 @@ if [[ -z $only || exit_81 == *$only* ]]; then
                 "first 20 runs are those of hold_as_family.txt)"
             for a in forward turn_right; do
                 ../../.venv/bin/python policy_search.py --runs 40 \
-                    --arena ../../$R/room_family/rooms/family-006.toml \
+                    --arena ../../$R/room_family_b1_g150/rooms/family-006.toml \
                     --load ../../$R/ceiling/search_default_b1_g150_mu.npy \
                     --hold-states 0,81 --hold-as 81:$a | grep 'only (w0' | sed "s/^/family-006: /"
             done
         } > $O/hold_as_family-006_40_runs.txt)
+fi
+if [[ -z $only || credit_ablation == *$only* ]]; then
+    # section 16: PS with some states deaf to one kind of credit (the penalties', the goals'
+    # or both), each condition against the first on the same seeds; about 20 minutes
+    C=$R/credit_ablation
+    echo "== $C" >&2
+    mkdir -p $C
+    (cd tests/benchmarks && CA="../../.venv/bin/python credit_ablation.py" &&
+        $CA --runs 40 --condition none --condition 81:both --condition 81:goals \
+            --condition 81:penalties --condition '~81:penalties' --condition all:penalties \
+            --condition all:goals > ../../$C/default.txt &&
+        for n in 000 006; do
+            $CA --arena ../../$R/room_family_b1_g150/rooms/family-$n.toml --condition none \
+                --condition 81:both --condition 81:goals --condition 81:penalties \
+                > ../../$C/family-$n.txt
+        done &&
+        $CA --runs 40 --method partition --condition none --condition 81:both \
+            --condition 81:goals > ../../$C/default_partition.txt &&
+        # where PS's learning is: only some states learn, against none learning (all:both)
+        $CA --runs 40 --condition all:both --condition none --condition '~0:both' \
+            --condition '~0-80:both' --condition 0:both --condition 0-80:both \
+            > ../../$C/localize_default.txt &&
+        for n in 000 006 020; do
+            $CA --arena ../../$R/room_family_b1_g150/rooms/family-$n.toml --condition all:both \
+                --condition none --condition '~0:both' --condition '~0-80:both' \
+                > ../../$C/localize_family-$n.txt
+        done)
 fi

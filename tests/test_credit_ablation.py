@@ -1,0 +1,137 @@
+"""``credit_ablation.py``: states deaf to one kind of On-line PS credit, checked on real runs."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests" / "benchmarks"))
+
+import credit_ablation  # noqa: E402
+from credit_ablation import AblationHooks, parse_condition  # noqa: E402
+
+from khepera_rt.config import Config, with_overrides  # noqa: E402
+from khepera_rt.experiment import batched  # noqa: E402
+from khepera_rt.experiment.run import ExperimentSpec, make_specs  # noqa: E402
+
+W0 = Config().learner.w0
+
+
+class GoalCreditHooks(AblationHooks):
+    """Also sum what each goal's credit would give base state 81 (``last_goal_credit``)."""
+
+    def start(self, agents):  # type: ignore[no-untyped-def]
+        super().start(agents)
+        self.goal_81 = [np.zeros(4) for _ in agents]
+
+    def after_goal(self, robot: int, k: int) -> None:
+        credit = self.agents[robot].last_goal_credit
+        if credit is not None:
+            self.goal_81[robot] += credit[81]
+
+
+def _run(condition: str, method: str = "profit_sharing", arena: str = "open", steps: int = 3000,
+         runs: int = 3):  # type: ignore[no-untyped-def]  # fmt: skip
+    config = with_overrides(Config(), {"sim.arena": arena})
+    specs = make_specs(ExperimentSpec(runs=runs, steps=steps, seed=0, config=config,
+                                      methods=(method,)))  # fmt: skip
+    hooks = GoalCreditHooks(parse_condition(condition), config.reward.obstacle_penalty,
+                            config.reward.turn_penalty)  # fmt: skip
+    results = batched.run_batch(specs, hooks=hooks)
+    return specs, results, hooks
+
+
+def test_a_condition_is_parsed_and_a_bad_one_is_refused_by_name() -> None:
+    assert parse_condition("none").kind is None
+    c = parse_condition("81:penalties")
+    assert (c.states, c.kind) == (frozenset({81}), "penalties")
+    assert c.deaf_to(-5.0) and not c.deaf_to(200.0) and not c.deaf_to(0.0)
+    g = parse_condition("82,84:goals")
+    assert g.states == frozenset({82, 84}) and g.deaf_to(200.0) and not g.deaf_to(-4.0)
+    both = parse_condition("~81:both")
+    assert 81 not in both.states and len(both.states) == 161
+    assert both.deaf_to(-5.0) and both.deaf_to(200.0)
+    assert len(parse_condition("all:both").states) == 162
+    with pytest.raises(SystemExit, match="KIND one of penalties, goals, both"):
+        parse_condition("81:rewards")
+    assert parse_condition("0-80,84:both").states == frozenset([*range(81), 84])
+    assert parse_condition("~0-80:both").states == frozenset(range(81, 162))
+    with pytest.raises(SystemExit, match="the range '9-3' is empty"):
+        parse_condition("9-3:goals")
+    with pytest.raises(SystemExit, match="'x' is not a base state or a range A-B"):
+        parse_condition("81,x:goals")
+    with pytest.raises(SystemExit, match="state 162 is not a base state 0-161"):
+        parse_condition("162:goals")
+    with pytest.raises(SystemExit, match="no state is left deaf"):
+        parse_condition("~all:both")
+
+
+def test_no_deaf_state_changes_nothing_and_the_penalties_are_all_tallied() -> None:
+    specs, results, hooks = _run("none")
+    plain = batched.run_batch(specs)
+    assert [(r.goals, r.total_reward) for r in results] == [
+        (r.goals, r.total_reward) for r in plain
+    ]
+    assert sum(r.goals for r in results) > 0
+    for r, t in zip(results, hooks.tallies, strict=True):
+        # every penalty the robot earned is credited to a rule, and counted by it
+        assert int(t.obstacle.sum()) == r.obstacle_penalties
+        assert int(t.turning.sum()) == r.turn_penalties
+        assert int(t.uses.sum()) > 0.9 * r.steps
+    assert sum(int(t.turning.sum()) for t in hooks.tallies) > 0
+
+
+def test_state_81_deaf_to_penalties_keeps_exactly_the_goals_credit() -> None:
+    _, _, hooks = _run("81:penalties")
+    reached = 0
+    for agent, goal_81 in zip(hooks.agents, hooks.goal_81, strict=True):
+        np.testing.assert_allclose(agent.weights[81], W0 + goal_81, rtol=0, atol=1e-9)
+        reached += bool(np.any(goal_81 > 0))
+    assert reached > 0, "no goal's credit reached state 81: the test would prove nothing"
+    # the robot still earned penalties in 81, which its weights there did not keep
+    assert sum(int(t.turning[81].sum() + t.obstacle[81].sum()) for t in hooks.tallies) > 0
+
+
+def test_state_81_deaf_to_goals_keeps_only_what_the_penalties_took() -> None:
+    _, _, hooks = _run("81:goals")
+    took = 0
+    for agent in hooks.agents:
+        assert np.all(agent.weights[81] <= W0)
+        took += bool(np.any(agent.weights[81] < W0))
+    assert took > 0
+    assert any(np.any(g > 0) for g in hooks.goal_81), "no goal reached 81: nothing was undone"
+
+
+def test_with_partition_the_states_parted_from_81_stay_at_w0_too() -> None:
+    _, _, hooks = _run("81:both", method="partition", arena="default", steps=5000, runs=4)
+    rows_81 = 0
+    for agent in hooks.agents:
+        parent = agent.parent
+        for s in range(agent.n_states):
+            if s == 81 or (s >= 162 and parent[s] == 81):
+                np.testing.assert_array_equal(agent.weights[s], np.full(4, W0))
+                rows_81 += s >= 162
+        # the other states did learn
+        assert np.any(agent.weights[:162] != W0)
+    assert rows_81 > 0, "no state was parted from 81: the test would prove nothing"
+
+
+def test_the_table_reads_the_goals_at_the_early_step_and_pairs_the_conditions() -> None:
+    _, none, hooks_none = _run("none")
+    _, deaf, hooks_deaf = _run("all:both")
+    outcomes = [
+        credit_ablation.Outcome(parse_condition(text), results, hooks.tallies,
+                                [list(a.probabilities(81)) for a in hooks.agents], [0.5] * 3, 0.0)
+        for text, results, hooks in (("none", none, hooks_none), ("all:both", deaf, hooks_deaf))
+    ]  # fmt: skip
+    lines = credit_ablation.outcome_lines(outcomes, 3000, 1000)
+    assert lines[1].split("|")[0].strip() == "none"
+    diff = np.mean([d.goals - n.goals for d, n in zip(deaf, none, strict=True)])
+    assert f"{diff:+.2f} +- " in lines[2].split("|")[-1]
+    assert credit_ablation.goals_at(none[0], 1000) <= none[0].goals
+    # every state at w0 is Random Search: no action leads in 81
+    assert "none 3" in "\n".join(credit_ablation.state_81_lines(outcomes))
