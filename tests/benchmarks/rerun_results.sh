@@ -248,7 +248,7 @@ if [[ -z $only || exit_81 == *$only* ]]; then
 fi
 if [[ -z $only || credit_ablation == *$only* ]]; then
     # section 16: PS with some states deaf to one kind of credit (the penalties', the goals'
-    # or both), each condition against the first on the same seeds; about 20 minutes
+    # or both), each condition against the first on the same seeds; about 25 minutes
     C=$R/credit_ablation
     echo "== $C" >&2
     mkdir -p $C
@@ -271,5 +271,12 @@ if [[ -z $only || credit_ablation == *$only* ]]; then
             $CA --arena ../../$R/room_family_b1_g150/rooms/family-$n.toml --condition all:both \
                 --condition none --condition '~0:both' --condition '~0-80:both' \
                 > ../../$C/localize_family-$n.txt
+        done &&
+        # the goals' credit to the lamp-not-ahead states undone, under four trace readings
+        for s in default learner.trace=loop_free learner.decay_on=rule_change \
+            learner.decay=0.965; do
+            n=${s#learner.}
+            $CA --runs 40 --condition none --condition 81-161:goals \
+                $([[ $s == default ]] || echo --set $s) > ../../$C/dark_goals_${n/=/_}.txt
         done)
 fi
