@@ -27,6 +27,18 @@ class GoalCreditHooks(AblationHooks):
     def start(self, agents):  # type: ignore[no-untyped-def]
         super().start(agents)
         self.goal_81 = [np.zeros(4) for _ in agents]
+        # per robot: each parted state's first weights, as the learner made it
+        self.first: list[dict[int, np.ndarray]] = [{} for _ in agents]
+        for agent, first in zip(agents, self.first, strict=True):
+            ps = agent._ps
+            add_state = ps.add_state
+
+            def recording(initial=None, _add=add_state, _ps=ps, _first=first):  # type: ignore[no-untyped-def]
+                s = _add(initial)
+                _first[s] = _ps.weights[s].copy()
+                return s
+
+            ps.add_state = recording
 
     def after_goal(self, robot: int, k: int) -> None:
         credit = self.agents[robot].last_goal_credit
@@ -60,6 +72,14 @@ def test_a_condition_is_parsed_and_a_bad_one_is_refused_by_name() -> None:
         parse_condition("81:rewards")
     assert parse_condition("0-80,84:both").states == frozenset([*range(81), 84])
     assert parse_condition("~0-80:both").states == frozenset(range(81, 162))
+    parted = parse_condition("81/parted:both")
+    assert parted.rows == "parted" and parted.is_deaf(170, 81) and not parted.is_deaf(81, 81)
+    base = parse_condition("81/base:goals")
+    assert base.is_deaf(81, 81) and not base.is_deaf(170, 81) and not base.is_deaf(82, 82)
+    whole = parse_condition("81:both")
+    assert whole.is_deaf(170, 81) and whole.is_deaf(81, 81)
+    with pytest.raises(SystemExit, match="after '/', 'base' or 'parted', not 'kids'"):
+        parse_condition("81/kids:both")
     with pytest.raises(SystemExit, match="the range '9-3' is empty"):
         parse_condition("9-3:goals")
     with pytest.raises(SystemExit, match="'x' is not a base state or a range A-B"):
@@ -118,6 +138,26 @@ def test_with_partition_the_states_parted_from_81_stay_at_w0_too() -> None:
         # the other states did learn
         assert np.any(agent.weights[:162] != W0)
     assert rows_81 > 0, "no state was parted from 81: the test would prove nothing"
+
+
+def test_only_the_states_parted_from_81_or_only_its_own_row_can_stay_at_w0() -> None:
+    for text in ("81/parted:both", "81/base:both"):
+        _, _, hooks = _run(text, method="partition", arena="default", steps=5000, runs=4)
+        parted_rows = learned = 0
+        for agent, first in zip(hooks.agents, hooks.first, strict=True):
+            parent = agent.parent
+            # the base row stays at w0 only when it is the deaf one
+            assert bool(np.all(agent.weights[81] == W0)) == (text == "81/base:both")
+            for s in range(162, agent.n_states):
+                if parent[s] == 81:
+                    parted_rows += 1
+                    kept = bool(np.all(agent.weights[s] == first[s]))
+                    if text == "81/parted:both":
+                        assert kept, f"state {s}, parted from 81, learned"
+                    learned += not kept
+        assert parted_rows > 0, "no state was parted from 81: the test would prove nothing"
+        if text == "81/base:both":
+            assert learned > 0, "no state parted from 81 learned: the test would prove nothing"
 
 
 def test_the_table_reads_the_goals_at_the_early_step_and_pairs_the_conditions() -> None:

@@ -13,9 +13,13 @@ A condition is ``none`` or ``STATES:KIND``:
 * ``STATES``: ``all``, or base states and ranges ``S1,A-B,...`` (``0-80``: the lamp-ahead
   states of Table 1); a leading ``~`` takes the complement (``~81``: every base state but
   81).  A state parted from a listed base state is listed too.
+* ``/base`` or ``/parted`` after ``STATES`` (``81/parted:both``) keeps only the base states'
+  own rows, or only the states parted from them (with ``--method partition``).
 * ``KIND``: ``penalties`` (a penalty's credit ``w += r e`` of On-line PS is undone in those
   states' rows, so they learn from the goals alone), ``goals`` (the goals' credit is undone:
-  they learn from the penalties alone), or ``both`` (they stay at w0, as Random's would).
+  they learn from the penalties alone), or ``both`` (they keep their first weights: w0, as
+  Random's would; a state parted while its parent learned starts from the parent's, with
+  ``child_weights = 'parent'``).
 
 The robot still earns every reward (the totals count them); only what the learner's weights
 keep of them changes, and nothing else in the learner does (its trace, selection and the
@@ -49,15 +53,25 @@ N_BASE = 162
 NOTHING_NEAR_DARK = 81
 """The base state y = (0, 0, 0, 0, 1): nothing near, the lamp not ahead."""
 KINDS = ("penalties", "goals", "both")
+ROWS = ("all", "base", "parted")
 
 
 @dataclass(frozen=True)
 class Condition:
-    """Which base states are deaf (``states``), and to which credit (``kind``; None: none)."""
+    """Which base states are deaf (``states``), and to which credit (``kind``; None: none);
+    ``rows``: their own rows and the states parted from them ('all'), or only one of the two."""
 
     text: str
     states: frozenset[int]
     kind: str | None
+    rows: str = "all"
+
+    def is_deaf(self, state: int, base: int) -> bool:
+        """Whether ``state`` (a base state when ``state == base``, else parted from ``base``)
+        is one of this condition's deaf rows."""
+        if base not in self.states:
+            return False
+        return self.rows != ("parted" if state == base else "base")
 
     def deaf_to(self, reward: float) -> bool:
         """Whether a credit of ``reward`` is undone in this condition's states."""
@@ -77,6 +91,9 @@ def parse_condition(text: str) -> Condition:
         raise SystemExit(
             f"--condition {text!r}: not 'none' or STATES:KIND with KIND one of {', '.join(KINDS)}"
         )
+    where, slash, rows = where.partition("/")
+    if slash and rows not in ROWS[1:]:
+        raise SystemExit(f"--condition {text!r}: after '/', 'base' or 'parted', not {rows!r}")
     complement = where.startswith("~")
     listed = where[1:] if complement else where
     if listed == "all":
@@ -101,7 +118,7 @@ def parse_condition(text: str) -> Condition:
         states = set(range(N_BASE)) - states
     if not states:
         raise SystemExit(f"--condition {text!r}: no state is left deaf")
-    return Condition(text, frozenset(states), kind)
+    return Condition(text, frozenset(states), kind, rows if slash else "all")
 
 
 @dataclass
@@ -157,7 +174,7 @@ class AblationHooks:
             n = part.n_states
             parent = part.parent
             rows = [s for s in range(n)
-                    if (s if s < N_BASE else parent[s]) in condition.states]  # fmt: skip
+                    if condition.is_deaf(s, s if s < N_BASE else parent[s])]  # fmt: skip
             kept = ps._w[rows].copy()
             credit(reward)
             ps._w[rows] = kept

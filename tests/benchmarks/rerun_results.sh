@@ -248,7 +248,7 @@ if [[ -z $only || exit_81 == *$only* ]]; then
 fi
 if [[ -z $only || credit_ablation == *$only* ]]; then
     # section 16: PS with some states deaf to one kind of credit (the penalties', the goals'
-    # or both), each condition against the first on the same seeds; about 25 minutes
+    # or both), each condition against the first on the same seeds; about 30 minutes
     C=$R/credit_ablation
     echo "== $C" >&2
     mkdir -p $C
@@ -263,6 +263,10 @@ if [[ -z $only || credit_ablation == *$only* ]]; then
         done &&
         $CA --runs 40 --method partition --condition none --condition 81:both \
             --condition 81:goals > ../../$C/default_partition.txt &&
+        $CA --runs 40 --method partition --condition none --condition 81:both \
+            --condition 81/base:both --condition 81/parted:both > ../../$C/partition_split.txt &&
+        $CA --runs 40 --method partition --condition none --condition 81:both \
+            --set learner.child_weights=w0 > ../../$C/partition_child_weights_w0.txt &&
         # where PS's learning is: only some states learn, against none learning (all:both)
         $CA --runs 40 --condition all:both --condition none --condition '~0:both' \
             --condition '~0-80:both' --condition 0:both --condition 0-80:both \
