@@ -267,6 +267,7 @@ if [[ -z $only || credit_ablation == *$only* ]]; then
             --condition 81/base:both --condition 81/parted:both > ../../$C/partition_split.txt &&
         $CA --runs 40 --method partition --condition none --condition 81:both \
             --set learner.child_weights=w0 > ../../$C/partition_child_weights_w0.txt &&
+        $CA --runs 80 --condition none --condition 81:both > ../../$C/default_81_80_runs.txt &&
         # where PS's learning is: only some states learn, against none learning (all:both)
         $CA --runs 40 --condition all:both --condition none --condition '~0:both' \
             --condition '~0-80:both' --condition 0:both --condition 0-80:both \
