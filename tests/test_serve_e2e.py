@@ -101,12 +101,25 @@ def test_sigterm_leaves_a_real_port_robot_with_its_wheels_stopped(tmp_path: Path
     """The robot is read back after serve exits, on its own port: its wheels are at 0, 0."""
     with running_sim("--seed", "5", "--baud", "38400") as (_sim, path):
         summary = tmp_path / "summary.json"
-        proc = serve("--port", path, "--no-bus", "--summary", str(summary), "--status", "off")
+        proc = serve("--port", path, "--no-bus", "--summary", str(summary), "--status", "lines")
         try:
-            time.sleep(2.5)  # ~20 ticks: every action sets non-zero wheel speeds
-            assert proc.poll() is None, proc.communicate()[1]
+            # Wait until serve has stepped the robot a few times (every action sets non-zero
+            # wheel speeds), read from its status lines (one every 5 s), not a fixed sleep: on
+            # a loaded machine serve's start can take longer than the sleep was.
+            assert proc.stdout is not None and proc.stderr is not None
+            out = LineReader(proc.stdout)
+            steps = 0
+            for _ in range(12):  # at most 12 lines, each within 30 s
+                line = out.line(timeout=30)
+                assert line, f"serve ended before stepping: {proc.stderr.read()}"
+                if line.startswith("step "):
+                    steps = int(line.split()[1])
+                    if steps >= 5:
+                        break
+            assert steps >= 5 and proc.poll() is None
             proc.send_signal(signal.SIGTERM)
-            _out, err = proc.communicate(timeout=30)
+            proc.wait(timeout=30)
+            err = proc.stderr.read()
         finally:
             if proc.poll() is None:
                 proc.kill()
