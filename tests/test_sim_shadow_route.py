@@ -13,6 +13,7 @@ from khepera_rt.sim import ArenaError, load_arena
 from khepera_rt.sim.arena import SENSOR_HEIGHT_MM
 from khepera_rt.sim.robot import SimulatedKhepera
 from khepera_rt.sim.route import action_motion, shortest_route, start_poses
+from khepera_rt.task import RewardDetector
 
 ROOM = """
 name = "wall in front"
@@ -124,8 +125,12 @@ def test_shortest_route_drives_straight_at_the_lamp(
             break
         x += step
         n += 1
+    assert len(route.poses) == route.actions
+    assert route.poses[0] == pytest.approx((200.0, 100.0, math.radians(heading)))
     if heading == 0:
         assert route.forward == route.actions == n
+        # every pose is one straight step on from the last, along the corridor's axis
+        assert [p[0] for p in route.poses] == pytest.approx([200.0 + i * step for i in range(n)])
     elif backward == 8:
         # facing away, backing up is as fast, and the rear sensors read the lamp as well
         assert route.forward == 0 and n - 1 <= route.actions <= n + 1
@@ -147,4 +152,44 @@ def test_shortest_route_of_a_closed_off_goal_is_minus_one(tmp_path: Path) -> Non
     path.write_text(text)
     arena = load_arena(path)
     route = shortest_route(arena, (200.0, 100.0, 0.0), ActionConfig(), RewardConfig())
-    assert route.actions == -1
+    assert route.actions == -1 and route.poses == ()
+
+
+def test_a_route_s_poses_follow_one_action_apart_and_end_one_action_from_the_goal() -> None:
+    arena = load_arena("default")
+    actions, reward = ActionConfig(), RewardConfig()
+    step, back, turn = action_motion(actions)
+    route = shortest_route(arena, start_poses(arena)[12], actions, reward)
+    assert route.actions > 10 and len(route.poses) == route.actions
+    moves = list(zip(route.poses, [*route.poses[1:]], strict=False))
+    for (x0, y0, t0), (x1, y1, t1) in moves:
+        moved = math.hypot(x1 - x0, y1 - y0)
+        if moved == 0.0:  # a turn on the spot
+            assert abs(t1 - t0) == pytest.approx(turn)
+        else:  # a straight step, forward or back, heading kept
+            assert t1 == t0 and moved == pytest.approx(step if moved > back + 1e-9 else back)
+        assert arena.where_blocked(x1, y1) is None
+    forward = sum(
+        1
+        for (x0, y0, _), (x1, y1, t) in moves
+        if (x1 - x0) * math.cos(t) + (y1 - y0) * math.sin(t) > 0
+    )
+    # the forward steps between poses, plus possibly the last action into the goal
+    assert forward <= route.forward <= forward + 1
+    # the route ends where one action reaches the goal rule, and no pose on it is a goal
+    robot = SimulatedKhepera(arena, noise=False)
+    goal_light = RewardDetector(reward).goal_light
+
+    def at_goal(x: float, y: float, t: float) -> bool:
+        robot.place(x, y, t)
+        return goal_light(robot.noise_free_readings()[1]) <= reward.goal_light_max
+
+    assert not any(at_goal(*p) for p in route.poses)
+    x, y, t = route.poses[-1]
+    ends = [
+        (x + step * math.cos(t), y + step * math.sin(t), t),
+        (x - back * math.cos(t), y - back * math.sin(t), t),
+        (x, y, t - turn),
+        (x, y, t + turn),
+    ]
+    assert any(arena.where_blocked(e[0], e[1]) is None and at_goal(*e) for e in ends)

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import TypeAlias
 
 from khepera_rt.config import ActionConfig, RewardConfig
 from khepera_rt.sim.arena import Arena
@@ -28,6 +29,10 @@ from khepera_rt.task import RewardDetector
 
 _SUBSTEPS_PER_ACTION = 10
 """0.1 s of 10 ms sub-steps: one action at the paper's pace."""
+
+_Node: TypeAlias = "tuple[float, float, float, int, int, _Node | None]"
+"""A search node: x mm, y mm, heading rad, actions so far, forward actions so far, and the
+node it was reached from (``None`` at the start), so a route's poses can be read back."""
 
 
 @dataclass(frozen=True)
@@ -40,6 +45,9 @@ class Route:
     """Actions of the shortest route (-1: no route within the search's limit)."""
     forward: int
     """Of which forward (the rest are turns or backward)."""
+    poses: tuple[tuple[float, float, float], ...] = ()
+    """The pose each action of the route is taken from (x mm, y mm, heading rad), the start
+    first: ``len(poses) == actions`` (empty when there is no route)."""
 
 
 def action_motion(actions: ActionConfig) -> tuple[float, float, float]:
@@ -88,9 +96,19 @@ def shortest_route(
     if is_goal(x0, y0, th0):
         return Route(start, 0, 0)
     seen = {key(x0, y0, th0)}
-    frontier: deque[tuple[float, float, float, int, int]] = deque([(x0, y0, th0, 0, 0)])
+    frontier: deque[_Node] = deque([(x0, y0, th0, 0, 0, None)])
+
+    def poses_to(node: _Node) -> tuple[tuple[float, float, float], ...]:
+        out: list[tuple[float, float, float]] = []
+        at: _Node | None = node
+        while at is not None:
+            out.append(at[:3])
+            at = at[5]
+        return tuple(reversed(out))
+
     while frontier:
-        x, y, th, n, nf = frontier.popleft()
+        node = frontier.popleft()
+        x, y, th, n, nf, _ = node
         if n >= max_actions:
             break
         c, s = math.cos(th), math.sin(th)
@@ -107,8 +125,8 @@ def shortest_route(
             if (nx, ny) != (x, y) and arena.where_blocked(nx, ny) is not None:
                 continue
             if is_goal(nx, ny, nth):
-                return Route(start, n + 1, nf + is_fwd)
-            frontier.append((nx, ny, nth, n + 1, nf + is_fwd))
+                return Route(start, n + 1, nf + is_fwd, poses_to(node))
+            frontier.append((nx, ny, nth, n + 1, nf + is_fwd, node))
     return Route(start, -1, -1)
 
 

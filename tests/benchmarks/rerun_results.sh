@@ -285,3 +285,37 @@ if [[ -z $only || credit_ablation == *$only* ]]; then
                 $([[ $s == default ]] || echo --set $s) > ../../$C/dark_goals_${n/=/_}.txt
         done)
 fi
+if [[ -z $only || credit_ablation_2 == *$only* ]]; then
+    # section 17: PS against state 0 learning alone, paired; partition's cost in base state 81
+    # with parted states started at w0; partition with 81 at w0 in three family rooms (about
+    # 8 minutes)
+    C=$R/credit_ablation
+    F=../../$R/room_family_b1_g150/rooms
+    echo "== $C (section 17)" >&2
+    mkdir -p $C
+    (cd tests/benchmarks && CA="../../.venv/bin/python credit_ablation.py" &&
+        $CA --runs 40 --condition '~0:both' --condition none --condition '~0-80:both' \
+            > ../../$C/ps_vs_state_0_default.txt &&
+        for n in 000 006 020; do
+            $CA --runs 40 --arena $F/family-$n.toml --condition '~0:both' --condition none \
+                --condition '~0-80:both' > ../../$C/ps_vs_state_0_family-$n.txt
+        done &&
+        $CA --runs 40 --arena $F/family-020.toml --condition '~0-80:both' --condition none \
+            --condition '0-80:both' --condition all:both \
+            > ../../$C/ps_vs_lamp_ahead_family-020.txt &&
+        $CA --runs 40 --method partition --set learner.child_weights=w0 --condition none \
+            --condition 81/base:both --condition 81/parted:both \
+            > ../../$C/partition_split_child_weights_w0.txt &&
+        for n in 000 006 020; do
+            $CA --runs 40 --method partition --arena $F/family-$n.toml --condition none \
+                --condition 81:both --condition 81/base:both > ../../$C/partition_family-$n.txt
+        done)
+fi
+if [[ -z $only || route_light == *$only* ]]; then
+    # section 17: the share of the shortest route taken with the lamp ahead (about 5 minutes)
+    O=$R/route_light
+    echo "== $O" >&2
+    mkdir -p $O
+    (cd tests/benchmarks && ../../.venv/bin/python route_light.py --arena default \
+        --arena aliased --family ../../$R/room_family_b1_g150 > ../../$O/route_light.txt)
+fi
