@@ -102,6 +102,7 @@ def test_no_deaf_state_changes_nothing_and_the_penalties_are_all_tallied() -> No
         assert int(t.obstacle.sum()) == r.obstacle_penalties
         assert int(t.turning.sum()) == r.turn_penalties
         assert int(t.uses.sum()) > 0.9 * r.steps
+        assert int(t.uses_parted.sum()) == 0  # PS parts no state
     assert sum(int(t.turning.sum()) for t in hooks.tallies) > 0
 
 
@@ -138,6 +139,22 @@ def test_with_partition_the_states_parted_from_81_stay_at_w0_too() -> None:
         # the other states did learn
         assert np.any(agent.weights[:162] != W0)
     assert rows_81 > 0, "no state was parted from 81: the test would prove nothing"
+    # the ticks taken in parted states are counted under their base state, apart
+    for agent, t in zip(hooks.agents, hooks.tallies, strict=True):
+        assert np.all(t.uses_parted <= t.uses)
+        parted_bases = {agent.parent[s] for s in range(162, agent.n_states)}
+        assert all(int(t.uses_parted[b].sum()) == 0 for b in range(162) if b not in parted_bases)
+    in_parted = sum(int(t.uses_parted[81].sum()) for t in hooks.tallies)
+    assert 0 < in_parted < sum(int(t.uses[81].sum()) for t in hooks.tallies)
+    outcome = credit_ablation.Outcome(
+        parse_condition("81:both"), [], hooks.tallies, [[0.25] * 4] * 4, [0.5] * 4, 0.0
+    )
+    lines = credit_ablation.state_81_lines([outcome])
+    share = 100 * in_parted / sum(int(t.uses[81].sum()) for t in hooks.tallies)
+    assert lines[-1].split("|")[-1].strip() == f"{share:.0f} %"
+    # at w0 in 81 and its parted states, each part takes each action about a quarter of the time
+    own = lines[-1].split("|")[1].split()
+    assert all(15 <= float(v) <= 35 for v in own[::2])
 
 
 def test_only_the_states_parted_from_81_or_only_its_own_row_can_stay_at_w0() -> None:
@@ -175,3 +192,28 @@ def test_the_table_reads_the_goals_at_the_early_step_and_pairs_the_conditions() 
     assert credit_ablation.goals_at(none[0], 1000) <= none[0].goals
     # every state at w0 is Random Search: no action leads in 81
     assert "none 3" in "\n".join(credit_ablation.state_81_lines(outcomes))
+
+
+def test_clauses_joined_by_plus_make_one_condition() -> None:
+    c = parse_condition("~0,81:both+81:goals")
+    parent = list(range(162))
+    # a penalty's credit: every state but 0 and 81 keeps its row; 81 learns from it
+    assert c.deaf_rows(-5.0, parent) == [s for s in range(162) if s not in (0, 81)]
+    # a goal's credit: 81 is deaf to it as well, so only state 0 learns from the goals
+    assert c.deaf_rows(200.0, parent) == list(range(1, 162))
+    assert c.deaf_rows(0.0, parent) == []
+    with pytest.raises(SystemExit, match="'none' cannot be a clause"):
+        parse_condition("none+81:goals")
+    with pytest.raises(SystemExit, match="KIND one of"):
+        parse_condition("81:both+82:rewards")
+    # on a real run: 81 took only what the penalties took, state 0 learned, the rest kept w0
+    _, _, hooks = _run("~0,81:both+81:goals")
+    took = 0
+    for agent in hooks.agents:
+        assert np.all(agent.weights[81] <= W0)
+        took += bool(np.any(agent.weights[81] < W0))
+        rest = [s for s in range(162) if s not in (0, 81)]
+        np.testing.assert_array_equal(agent.weights[rest], np.full((len(rest), 4), W0))
+    assert took > 0
+    assert any(np.any(agent.weights[0] != W0) for agent in hooks.agents)
+    assert any(np.any(g > 0) for g in hooks.goal_81), "no goal reached 81: nothing was undone"

@@ -20,6 +20,9 @@ A condition is ``none`` or ``STATES:KIND``:
   they learn from the penalties alone), or ``both`` (they keep their first weights: w0, as
   Random's would; a state parted while its parent learned starts from the parent's, with
   ``child_weights = 'parent'``).
+* Clauses joined by ``+`` make one condition: a row is deaf to a credit when any clause makes
+  it so (``~0,81:both+81:goals``: every state but 0 and 81 at w0, and 81 learning from the
+  penalties alone).
 
 The robot still earns every reward (the totals count them); only what the learner's weights
 keep of them changes, and nothing else in the learner does (its trace, selection and the
@@ -65,6 +68,9 @@ class Condition:
     states: frozenset[int]
     kind: str | None
     rows: str = "all"
+    clauses: tuple[Condition, ...] = ()
+    """The clauses of a ``+``-joined condition (then ``states`` is their union and ``kind`` is
+    ``"mixed"``); empty for a single clause."""
 
     def is_deaf(self, state: int, base: int) -> bool:
         """Whether ``state`` (a base state when ``state == base``, else parted from ``base``)
@@ -75,14 +81,35 @@ class Condition:
 
     def deaf_to(self, reward: float) -> bool:
         """Whether a credit of ``reward`` is undone in this condition's states."""
+        if self.clauses:
+            return any(c.deaf_to(reward) for c in self.clauses)
         if self.kind is None or reward == 0.0:
             return False
         return self.kind == "both" or (self.kind == "penalties") == (reward < 0)
 
+    def deaf_rows(self, reward: float, parent: Sequence[int]) -> list[int]:
+        """The rows (``parent``: each state's base state) whose credit of ``reward`` is undone."""
+        clauses = [c for c in (self.clauses or (self,)) if c.deaf_to(reward)]
+        return [s for s, base in enumerate(parent) if any(c.is_deaf(s, base) for c in clauses)]
+
 
 def parse_condition(text: str) -> Condition:
-    """``"81:penalties"``, ``"~81:penalties"``, ``"all:both"``, ``"82,84:goals"`` or
-    ``"none"``, with a clear error that names the part that is wrong."""
+    """``"81:penalties"``, ``"~81:penalties"``, ``"all:both"``, ``"82,84:goals"``,
+    ``"~0,81:both+81:goals"`` or ``"none"``, with a clear error that names the part that is
+    wrong."""
+    text = text.strip()
+    if "+" in text:
+        clauses = tuple(_parse_clause(part) for part in text.split("+"))
+        if any(c.kind is None for c in clauses):
+            raise SystemExit(f"--condition {text!r}: 'none' cannot be a clause")
+        states = frozenset().union(*(c.states for c in clauses))
+        return Condition(text, states, "mixed", "all", clauses)
+    return _parse_clause(text)
+
+
+def _parse_clause(text: str) -> Condition:
+    """One ``STATES:KIND`` clause, or ``none`` (see :func:`parse_condition`); an error names
+    the clause."""
     text = text.strip()
     if text == "none":
         return Condition(text, frozenset(), None)
@@ -127,6 +154,8 @@ class Tally:
 
     uses: np.ndarray = field(default_factory=lambda: np.zeros((N_BASE, 4), dtype=np.int64))
     """Ticks on which the rule's action was taken (the rule a tick's reward is credited to)."""
+    uses_parted: np.ndarray = field(default_factory=lambda: np.zeros((N_BASE, 4), dtype=np.int64))
+    """Of ``uses``, those taken in a state parted from the base state (``--method partition``)."""
     obstacle: np.ndarray = field(default_factory=lambda: np.zeros((N_BASE, 4), dtype=np.int64))
     turning: np.ndarray = field(default_factory=lambda: np.zeros((N_BASE, 4), dtype=np.int64))
 
@@ -171,10 +200,7 @@ class AblationHooks:
             if not condition.deaf_to(reward):
                 credit(reward)
                 return
-            n = part.n_states
-            parent = part.parent
-            rows = [s for s in range(n)
-                    if condition.is_deaf(s, s if s < N_BASE else parent[s])]  # fmt: skip
+            rows = condition.deaf_rows(reward, part.parent[: part.n_states])
             kept = ps._w[rows].copy()
             credit(reward)
             ps._w[rows] = kept
@@ -187,6 +213,8 @@ class AblationHooks:
             base, action = agent._cur_base, agent._prev_action
             if base >= 0 and action >= 0:
                 tally.uses[base, action] += 1
+                if agent._prev_state != base:  # the rule's state was parted from ``base``
+                    tally.uses_parted[base, action] += 1
 
     def after_goal(self, robot: int, k: int) -> None:
         pass
@@ -298,6 +326,30 @@ def state_81_lines(outcomes: Sequence[Outcome]) -> list[str]:
             cells.append(f"{1000 * obstacle[a] / n:5.1f}, {1000 * turning[a] / n:5.1f} "
                          f"({100 * uses[a] / total:3.0f} %)")  # fmt: skip
         lines.append(f"  {o.condition.text:>16} | " + " | ".join(f"{c:>22}" for c in cells))
+    if any(int(t.uses_parted[NOTHING_NEAR_DARK].sum()) for o in outcomes for t in o.tallies):
+        lines.extend(parted_81_lines(outcomes))
+    return lines
+
+
+def parted_81_lines(outcomes: Sequence[Outcome]) -> list[str]:
+    """With partition: each action's share of the ticks in base 81 itself and in the states
+    parted from it, apart (all runs pooled)."""
+    lines = [
+        "\nstate 81's ticks apart (all runs pooled): in base 81 itself | in the states parted "
+        "from it, each action's share; and the parted states' share of 81's ticks"
+    ]
+    header = " ".join(f"{name[:8]:>8}" for name in ACTION_NAMES)
+    lines.append(f"  {'condition':>16} | {header} | {header} | parted")
+    for o in outcomes:
+        uses = np.sum([t.uses[NOTHING_NEAR_DARK] for t in o.tallies], axis=0)
+        parted = np.sum([t.uses_parted[NOTHING_NEAR_DARK] for t in o.tallies], axis=0)
+        own = uses - parted
+        cells = []
+        for counts in (own, parted):
+            n = max(int(counts.sum()), 1)
+            cells.append(" ".join(f"{100 * c / n:6.0f} %" for c in counts))
+        share = 100 * int(parted.sum()) / max(int(uses.sum()), 1)
+        lines.append(f"  {o.condition.text:>16} | {cells[0]} | {cells[1]} | {share:4.0f} %")
     return lines
 
 

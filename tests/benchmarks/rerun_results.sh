@@ -287,8 +287,8 @@ if [[ -z $only || credit_ablation == *$only* ]]; then
 fi
 if [[ -z $only || credit_ablation_2 == *$only* ]]; then
     # section 17: PS against state 0 learning alone, paired; partition's cost in base state 81
-    # with parted states started at w0; partition with 81 at w0 in three family rooms (about
-    # 8 minutes)
+    # with parted states started at w0; partition with 81 at w0 in three family rooms; state 0
+    # with other states learning (about 13 minutes)
     C=$R/credit_ablation
     F=../../$R/room_family_b1_g150/rooms
     echo "== $C (section 17)" >&2
@@ -303,6 +303,17 @@ if [[ -z $only || credit_ablation_2 == *$only* ]]; then
         $CA --runs 40 --arena $F/family-020.toml --condition '~0-80:both' --condition none \
             --condition '0-80:both' --condition all:both \
             > ../../$C/ps_vs_lamp_ahead_family-020.txt &&
+        for n in default family-020; do
+            $CA --runs 40 $([[ $n == default ]] || echo --arena $F/$n.toml) \
+                --condition '~0:both' --condition '~0,81-161:both' --condition none \
+                > ../../$C/state_0_with_lamp_not_ahead_$n.txt
+        done &&
+        $CA --runs 40 --condition '~0:both' --condition '~0,81-161:both' \
+            --condition '~0,82-161:both' --condition '~0,81:both' \
+            > ../../$C/state_0_with_81_or_the_rest_default.txt &&
+        $CA --runs 40 --condition '~0:both' --condition '~0,81:both' \
+            --condition '~0,81:both+81:goals' --condition '~0,81:both+81:penalties' \
+            > ../../$C/state_0_with_81_by_credit_default.txt &&
         $CA --runs 40 --method partition --set learner.child_weights=w0 --condition none \
             --condition 81/base:both --condition 81/parted:both \
             > ../../$C/partition_split_child_weights_w0.txt &&
