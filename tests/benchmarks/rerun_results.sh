@@ -288,7 +288,7 @@ fi
 if [[ -z $only || credit_ablation_2 == *$only* ]]; then
     # section 17: PS against state 0 learning alone, paired; partition's cost in base state 81
     # with parted states started at w0; partition with 81 at w0 in three family rooms; state 0
-    # with other states learning (about 13 minutes)
+    # with other states learning; state 81 at w0 over 160 PS runs (about 20 minutes)
     C=$R/credit_ablation
     F=../../$R/room_family_b1_g150/rooms
     echo "== $C (section 17)" >&2
@@ -314,6 +314,12 @@ if [[ -z $only || credit_ablation_2 == *$only* ]]; then
         $CA --runs 40 --condition '~0:both' --condition '~0,81:both' \
             --condition '~0,81:both+81:goals' --condition '~0,81:both+81:penalties' \
             > ../../$C/state_0_with_81_by_credit_default.txt &&
+        $CA --runs 40 --condition '~0-80:both' --condition '~0-81:both' --condition '~0,81:both' \
+            > ../../$C/lamp_ahead_with_81_default.txt &&
+        # state 81 at w0 in PS over 160 runs (they include the 40 and the 80 of section 16)
+        $CA --runs 160 --condition none --condition 81:both > ../../$C/default_81_160_runs.txt &&
+        $CA --runs 160 --condition none --condition 81:goals --condition 81:penalties \
+            > ../../$C/default_81_by_credit_160_runs.txt &&
         $CA --runs 40 --method partition --set learner.child_weights=w0 --condition none \
             --condition 81/base:both --condition 81/parted:both \
             > ../../$C/partition_split_child_weights_w0.txt &&
