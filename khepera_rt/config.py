@@ -334,11 +334,15 @@ class RewardConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
         ),
     ] = 100
     turn_rule: Annotated[
-        Literal["same_direction", "either"],
+        Literal["same_direction", "either", "place"],
         _doc(
             "Reading of the paper's 'keep turning at the same place': a run is consecutive "
             "turns in either direction ('either', the default) or in one direction "
-            "('same_direction': right after left starts a new run).  'either' because a robot "
+            "('same_direction': right after left starts a new run), or turns in either "
+            "direction that only a forward ends ('place': a reverse, 0.8 mm an action at the "
+            "calibrated backward_speed 1, leaves the robot at the same place and neither ends "
+            "nor lengthens the run; not the default, measured in docs/results/still_spells).  "
+            "'either' because a robot "
             "that turns right and left by turns stays at the same place, and under "
             "'same_direction' pays nothing for it: in rooms/wall over 20,000 steps PS spent "
             "4518 ticks a run in runs of 20 or more turns, and one partition run turned back "

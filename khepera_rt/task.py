@@ -29,7 +29,11 @@ are the ones calibrated on the paper's Random Search, ``docs/results/calibration
   place; ``"same_direction"`` counts turns in one direction, so the other turn starts a new run.
   Every further turn of the run is penalised again; any other action ends the run, and so
   does a tick without an action (``last_action=None``: the first tick, or one after a lost
-  tick when the motors were stopped).
+  tick when the motors were stopped).  ``"place"`` counts turns in both directions and lets a
+  reverse neither end nor lengthen the run: only forward (or no action) ends it.  That reads
+  "at the same place" for a reverse that barely moves the robot (the calibrated 1 pulse /
+  10 ms: 0.8 mm an action), where turns broken by reverses keep the robot where it was;
+  ``tests/benchmarks/still_spells.py`` measures how much turning the other readings miss so.
 * otherwise 0.
 
 How they combine: as in the paper's R, which is a list of cases, **rewards never add**; the
@@ -68,6 +72,8 @@ TURN_ACTIONS: Final = frozenset({2, 3})
 """Action indices that turn the robot on the spot."""
 MOVE_ACTIONS: Final = frozenset({0, 1})
 """Action indices that move the robot (forward, backward)."""
+BACKWARD_ACTION: Final = 1
+"""The reverse's action index."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -124,13 +130,15 @@ class RewardDetector:
         self._onset = config.obstacle_rule in ("onset", "access_or_crush")
         self._crush = config.obstacle_rule == "access_or_crush"
         self._same_direction = config.turn_rule == "same_direction"
+        self._reverse_keeps_run = config.turn_rule == "place"
         self._turn_run = 0
         self._turn_action = -1
         self._in_contact = False
 
     @property
     def turn_run(self) -> int:
-        """Consecutive turn actions so far (in one direction with the same_direction rule)."""
+        """Consecutive turn actions so far (in one direction with the same_direction rule; with
+        the place rule, reverses between them do not break the run)."""
         return self._turn_run
 
     def goal_light(self, light: Sequence[float]) -> float:
@@ -153,6 +161,8 @@ class RewardDetector:
             else:
                 self._turn_run += 1
             self._turn_action = last_action
+        elif last_action == BACKWARD_ACTION and self._reverse_keeps_run:
+            pass  # "place": the reverse leaves the robot where it was turning
         else:
             self._turn_run = 0
             self._turn_action = -1
@@ -179,7 +189,8 @@ class RewardDetector:
         else:
             obstacle = collision
             self._in_contact = collision
-        turning = self._turn_run > cfg.turn_run_length
+        # only a turn is penalised (under "place" a reverse keeps a long run but is no turn)
+        turning = last_action in TURN_ACTIONS and self._turn_run > cfg.turn_run_length
         if goal:
             reward, kind = cfg.goal_reward, "goal"
         elif obstacle:

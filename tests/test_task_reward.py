@@ -114,6 +114,28 @@ def test_default_either_reading_penalises_turning_right_and_left_by_turns() -> N
     assert not det.assess(readings(), FORWARD).turning and det.turn_run == 0
 
 
+def test_place_reading_lets_a_reverse_neither_end_nor_lengthen_the_run() -> None:
+    cfg = RewardConfig(turn_rule="place")
+    n = cfg.turn_run_length
+    # turns broken by reverses: the run counts the turns alone, across the reverses
+    det = RewardDetector(cfg)
+    outs = [det.assess(readings(), BACKWARD if i % 2 else RIGHT) for i in range(2 * n + 3)]
+    turns = [o for i, o in enumerate(outs) if i % 2 == 0]
+    assert [o.turning for o in turns] == [False] * n + [True] * 2
+    assert not any(o.turning for i, o in enumerate(outs) if i % 2)  # a reverse is no turn
+    assert det.turn_run == n + 2
+    # under the default reading the same actions never make a run past 1
+    either = RewardDetector(DEFAULT)
+    assert not any(
+        either.assess(readings(), BACKWARD if i % 2 else RIGHT).turning for i in range(2 * n + 3)
+    )
+    # forward ends the run, and so does a tick without an action
+    assert not det.assess(readings(), FORWARD).turning and det.turn_run == 0
+    det.assess(readings(), LEFT)
+    det.assess(readings(), None)
+    assert det.turn_run == 0
+
+
 def test_min_reading_takes_the_brightest_light_sensor_whatever_the_heading() -> None:
     det = RewardDetector(DEFAULT)
     for sensor in range(8):

@@ -336,3 +336,21 @@ if [[ -z $only || route_light == *$only* ]]; then
     (cd tests/benchmarks && ../../.venv/bin/python route_light.py --arena default \
         --arena aliased --family ../../$R/room_family_b1_g150 > ../../$O/route_light.txt)
 fi
+if [[ -z $only || still_spells == *$only* || turn_rule_place == *$only* ]]; then
+    # section 17.5: turning at the same place and the turning penalty; the "place" reading
+    # (about 3 minutes)
+    O=$R/still_spells
+    echo "== $O" >&2
+    mkdir -p $O
+    (cd tests/benchmarks && SS="../../.venv/bin/python still_spells.py" &&
+        $SS --runs 40 --condition none --condition 81:both --condition 81:goals \
+            --condition all:both > ../../$O/default.txt &&
+        $SS --runs 40 --condition none --condition 81:both --condition all:both \
+            --set reward.turn_rule=place > ../../$O/default_place.txt)
+    rm -rf $R/turn_rule_place/default $R/turn_rule_place/family_random
+    $KR experiment --quiet --no-plots --sweep reward.turn_rule=either,place \
+        --out $R/turn_rule_place/default
+    .venv/bin/python tests/benchmarks/room_family.py --from $R/room_family_b1_g150 \
+        --random-only --set reward.turn_rule=place --out $R/turn_rule_place/family_random \
+        > /dev/null
+fi

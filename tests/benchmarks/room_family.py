@@ -392,7 +392,8 @@ def draw_and_calibrate(args: argparse.Namespace) -> list[dict[str, Any]]:
 
 
 def rerun(args: argparse.Namespace) -> list[dict[str, Any]]:
-    """The rooms of an earlier family that met (a) and (b), all three methods again."""
+    """The rooms of an earlier family that met (a) and (b), all three methods again (at 5000
+    steps, (b) judged again on this run's Random)."""
     source = json.loads((args.source / "family.json").read_text())["rows"]
     rows = []
     for old in source:
@@ -403,6 +404,11 @@ def rerun(args: argparse.Namespace) -> list[dict[str, Any]]:
         row = {k: old[k] for k in keep} | {"room": str(path), "meets_a": True, "meets_b": True}
         methods = ("random",) if args.random_only else ("random", "profit_sharing", "partition")
         row.update(summarise(run_methods(str(path), methods, args.runs, args.steps)))
+        if args.steps == 5000:
+            # fact (b) is Random's at 5000 steps: judge it again under this run's --set (at
+            # another length the room keeps its source's mark)
+            rnd = row["random"]
+            row["meets_b"] = 0 <= rnd["total"] <= 350 and rnd["goals"] <= 2
         rows.append(row)
         print(json.dumps(row), flush=True)
     return rows
