@@ -337,8 +337,8 @@ if [[ -z $only || route_light == *$only* ]]; then
         --arena aliased --family ../../$R/room_family_b1_g150 > ../../$O/route_light.txt)
 fi
 if [[ -z $only || still_spells == *$only* || turn_rule_place == *$only* ]]; then
-    # section 17.5: turning at the same place and the turning penalty; the "place" reading
-    # (about 3 minutes)
+    # section 17.5-17.6: turning at the same place and the turning penalty; the "place"
+    # reading, its run length calibrated on Random, and PS under it (about 12 minutes)
     O=$R/still_spells
     echo "== $O" >&2
     mkdir -p $O
@@ -353,4 +353,28 @@ if [[ -z $only || still_spells == *$only* || turn_rule_place == *$only* ]]; then
     .venv/bin/python tests/benchmarks/room_family.py --from $R/room_family_b1_g150 \
         --random-only --set reward.turn_rule=place --out $R/turn_rule_place/family_random \
         > /dev/null
+    # section 17.6: the run length under "place", calibrated on Random alone over the family
+    for n in 9 10 11 12 16 20 24 32; do
+        rm -rf $R/turn_rule_place/family_random_run_$n
+        .venv/bin/python tests/benchmarks/room_family.py --from $R/room_family_b1_g150 \
+            --random-only --set reward.turn_rule=place --set reward.turn_run_length=$n \
+            --out $R/turn_rule_place/family_random_run_$n > /dev/null
+    done
+    # then PS and partition under it, as predictions
+    P="--set reward.turn_rule=place --set reward.turn_run_length=12"
+    rm -rf $R/turn_rule_place/default_run_12 $R/turn_rule_place/family_run_12
+    $KR experiment --quiet --no-plots $P --out $R/turn_rule_place/default_run_12
+    .venv/bin/python tests/benchmarks/room_family.py --from $R/room_family_b1_g150 $P \
+        --out $R/turn_rule_place/family_run_12 > /dev/null
+    (cd tests/benchmarks && PR="../../.venv/bin/python paired_readings.py" &&
+        L12="reward.turn_rule=place;reward.turn_run_length=12" &&
+        $PR --runs 40 --config default --config reward.turn_rule=place --config "$L12" \
+            > ../../$R/turn_rule_place/paired_default_profit_sharing.txt &&
+        $PR --runs 40 --method partition --config default --config "$L12" \
+            > ../../$R/turn_rule_place/paired_default_partition.txt &&
+        $PR --runs 160 --config default --config "$L12" \
+            > ../../$R/turn_rule_place/paired_default_profit_sharing_160_runs.txt &&
+        ../../.venv/bin/python still_spells.py --runs 40 --condition none --condition 81:both \
+            --condition all:both --set reward.turn_rule=place --set reward.turn_run_length=12 \
+            > ../../$R/still_spells/default_place_run_12.txt)
 fi
