@@ -8,7 +8,7 @@
 # goal_light_max 100; section 13 replaced it) are rerun here with it pinned (PREVIOUS below):
 # sensitivity/, room_family/ and ceiling/probes/goal_by_pose.txt.
 #
-#     tests/benchmarks/rerun_results.sh            # everything (about an hour on 2 cores)
+#     tests/benchmarks/rerun_results.sh            # everything (about 100 minutes on 2 cores)
 #     tests/benchmarks/rerun_results.sh default    # only the folders whose path contains "default"
 set -euo pipefail
 cd "$(dirname "$0")/../.."
