@@ -30,9 +30,10 @@ are the ones calibrated on the paper's Random Search, ``docs/results/calibration
   Every further turn of the run is penalised again; any other action ends the run, and so
   does a tick without an action (``last_action=None``: the first tick, or one after a lost
   tick when the motors were stopped).  ``"place"`` counts turns in both directions and lets a
-  reverse neither end nor lengthen the run: only forward (or no action) ends it.  That reads
-  "at the same place" for a reverse that barely moves the robot (the calibrated 1 pulse /
-  10 ms: 0.8 mm an action), where turns broken by reverses keep the robot where it was;
+  reverse neither end nor lengthen the run: only forward, no action or a goal's reset ends
+  it.  That reads "at the same place" for a reverse that barely moves the robot (the
+  calibrated 1 pulse / 10 ms: 0.8 mm an action), where turns broken by reverses keep the
+  robot where it was;
   ``tests/benchmarks/still_spells.py`` measures how much turning the other readings miss so.
 * otherwise 0.
 

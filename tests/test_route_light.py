@@ -35,8 +35,7 @@ radius = 100
 def lamp_ahead_at(room: str, x: float, heading_rad: float) -> bool:
     robot = SimulatedKhepera(load_arena(room), noise=False)
     robot.place(x, 100.0, heading_rad)
-    prox, light = robot.noise_free_readings()
-    _, y, _ = TABLE1.encode([round(v) for v in prox], [min(512, round(v)) for v in light])
+    _, y, _ = TABLE1.encode(*robot.read_sensors())
     return y[route_light.LIGHT_GROUP] == 0
 
 

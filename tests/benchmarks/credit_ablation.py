@@ -294,6 +294,12 @@ def outcome_lines(outcomes: Sequence[Outcome], steps: int, early: int) -> list[s
     return lines
 
 
+def pooled_81(outcome: Outcome, counts: str) -> np.ndarray:
+    """One of the :class:`Tally` counts (``"uses"``, ``"obstacle"``, ...) in base state 81,
+    by action, summed over the condition's runs."""
+    return np.sum([getattr(t, counts)[NOTHING_NEAR_DARK] for t in outcome.tallies], axis=0)
+
+
 def state_81_lines(outcomes: Sequence[Outcome]) -> list[str]:
     """State 81 at the end, and the penalties earned there, by action."""
     lines = [
@@ -316,9 +322,7 @@ def state_81_lines(outcomes: Sequence[Outcome]) -> list[str]:
     header = " | ".join(f"{name:>22}" for name in ACTION_NAMES)
     lines.append(f"  {'condition':>16} | {header}")
     for o in outcomes:
-        uses = np.sum([t.uses[NOTHING_NEAR_DARK] for t in o.tallies], axis=0)
-        obstacle = np.sum([t.obstacle[NOTHING_NEAR_DARK] for t in o.tallies], axis=0)
-        turning = np.sum([t.turning[NOTHING_NEAR_DARK] for t in o.tallies], axis=0)
+        uses, obstacle, turning = (pooled_81(o, c) for c in ("uses", "obstacle", "turning"))
         total = max(int(uses.sum()), 1)
         cells = []
         for a in range(len(ACTION_NAMES)):
@@ -326,7 +330,7 @@ def state_81_lines(outcomes: Sequence[Outcome]) -> list[str]:
             cells.append(f"{1000 * obstacle[a] / n:5.1f}, {1000 * turning[a] / n:5.1f} "
                          f"({100 * uses[a] / total:3.0f} %)")  # fmt: skip
         lines.append(f"  {o.condition.text:>16} | " + " | ".join(f"{c:>22}" for c in cells))
-    if any(int(t.uses_parted[NOTHING_NEAR_DARK].sum()) for o in outcomes for t in o.tallies):
+    if any(pooled_81(o, "uses_parted").sum() for o in outcomes):
         lines.extend(parted_81_lines(outcomes))
     return lines
 
@@ -341,8 +345,7 @@ def parted_81_lines(outcomes: Sequence[Outcome]) -> list[str]:
     header = " ".join(f"{name[:8]:>8}" for name in ACTION_NAMES)
     lines.append(f"  {'condition':>16} | {header} | {header} | parted")
     for o in outcomes:
-        uses = np.sum([t.uses[NOTHING_NEAR_DARK] for t in o.tallies], axis=0)
-        parted = np.sum([t.uses_parted[NOTHING_NEAR_DARK] for t in o.tallies], axis=0)
+        uses, parted = pooled_81(o, "uses"), pooled_81(o, "uses_parted")
         own = uses - parted
         cells = []
         for counts in (own, parted):

@@ -300,13 +300,12 @@ def exit_81_lines(records: Sequence[RunRecord], tau: float) -> list[str]:
     goals = [g for r in records for g in r.goals if g.exit_81 is not None]
     if not goals:
         return ["the episodes of the goals never went through state 81"]
-    kinds = EXIT_KINDS
     table = Counter((g.exit_81[0], exit_kind(g.exit_81[1])) for g in goals if g.exit_81)
     lines = [f"the rule that left state 81 for the last time before a goal, over {len(goals)} "
              f"goals whose episode went there: the action -> where it led (goals)"]  # fmt: skip
-    lines.append("  " + " " * 11 + " | ".join(f"{k:>23}" for k in kinds))
+    lines.append("  " + " " * 11 + " | ".join(f"{k:>23}" for k in EXIT_KINDS))
     for a, name in enumerate(names):
-        lines.append(f"  {name:>10} " + " | ".join(f"{table[(a, k)]:23d}" for k in kinds))
+        lines.append(f"  {name:>10} " + " | ".join(f"{table[(a, k)]:23d}" for k in EXIT_KINDS))
     credited = [g for g in goals if g.credit_81 is not None]
     agree = sum(g.exit_81 is not None and g.credit_81 == g.exit_81[0] for g in credited)
     lines.append(f"the goal's largest credit in state 81 went to that action in {agree} of "

@@ -62,10 +62,8 @@ def route_light(job: tuple[str, tuple[float, float, float]]) -> tuple[int, int, 
     zero = 0
     for x, y, th in route.poses:
         robot.place(x, y, th)
-        prox, light = robot.noise_free_readings()
-        state, intervals, _ = TABLE1.encode(
-            [round(v) for v in prox], [min(512, round(v)) for v in light]
-        )
+        # the readings the robot itself would send there (noise-free: rounded and clipped)
+        state, intervals, _ = TABLE1.encode(*robot.read_sensors())
         ahead.append(intervals[LIGHT_GROUP] == 0)
         zero += state == 0
     stretch = 0

@@ -38,9 +38,7 @@ from credit_ablation import NOTHING_NEAR_DARK, AblationHooks, Condition, parse_c
 from khepera_rt.config import Config, with_overrides
 from khepera_rt.experiment import batched
 from khepera_rt.experiment.run import ExperimentSpec, make_specs
-
-FORWARD, BACKWARD = 0, 1
-TURNS = (2, 3)
+from khepera_rt.task import BACKWARD_ACTION, TURN_ACTIONS
 
 
 @dataclass
@@ -79,21 +77,27 @@ class SpellHooks(AblationHooks):
         super().before_tick(k)
         for i, agent in enumerate(self.agents):
             action = agent._prev_action
-            turning_paid = int(self.tallies[i].turning.sum())
-            if action in TURNS or action == BACKWARD:
+            if action in TURN_ACTIONS or action == BACKWARD_ACTION:
                 if self._ticks[i] == 0:
                     self._in_81[i] = agent._cur_base == NOTHING_NEAR_DARK
+                    # the tally holds every reward up to the spell's first action, whose own
+                    # is credited on the next step (a forward before it earns no turning one)
+                    self._paid_before[i] = self._paid(i)
                 self._ticks[i] += 1
-                self._turns[i] += action in TURNS
-                continue
-            self._close(i, turning_paid)
+                self._turns[i] += action in TURN_ACTIONS
+            elif self._ticks[i]:
+                self._close(i)
 
-    def _close(self, i: int, turning_paid: int) -> None:
+    def _paid(self, i: int) -> int:
+        """Robot ``i``'s turning penalties so far, credited."""
+        return int(self.tallies[i].turning.sum())
+
+    def _close(self, i: int) -> None:
         """End robot ``i``'s spell (a forward, or a goal's reset) and count it."""
         ticks, turns = self._ticks[i], self._turns[i]
         if ticks:
             s = self.spells[i]
-            paid = turning_paid - self._paid_before[i]
+            paid = self._paid(i) - self._paid_before[i]
             for j in (0, 1) if self._in_81[i] else (0,):
                 s.spells[j] += 1
                 s.paid[j] += paid
@@ -103,7 +107,6 @@ class SpellHooks(AblationHooks):
             if turns > self.run_length:
                 s.lengths.append(ticks)
         self._ticks[i] = self._turns[i] = 0
-        self._paid_before[i] = turning_paid
 
 
 def share(a: int, b: int) -> str:
