@@ -203,9 +203,9 @@ class ActionConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
         _doc(
             "Wheels in opposite senses for a turn on the spot, pulses per 10 ms. 8, the "
             "forward speed, turns 13.8 degrees a 0.1 s action, so the turning penalty (after "
-            "reward.turn_run_length = 8 turns) starts past 110 degrees; at 4 (6.9 degrees an "
-            "action) every turn beyond 55 degrees, even a right-angle turn, counted as the "
-            "paper's 'keep turning at the same place'.",
+            "reward.turn_run_length = 12 turns) starts past 166 degrees; at 4 (6.9 degrees an "
+            "action) and a run length of 8, every turn beyond 55 degrees, even a right-angle "
+            "turn, counted as the paper's 'keep turning at the same place'.",
             ge=1,
             le=127,
         ),
@@ -306,11 +306,16 @@ class RewardConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
         int,
         _doc(
             "Turning in place: the penalty is given on every turn action that makes the run of "
-            "consecutive turns longer than this (actions).",
+            "turns (as turn_rule counts it) longer than this (actions).  12 (166 degrees at "
+            "turn_speed 8) is the shortest run length at which Random Search keeps the paper's "
+            "fact (b) (total in [0, 350], at most 2 goals a run) in all 16 rooms of the "
+            "family under turn_rule 'place' (8 to 11 keep it in 0, 1, 6 and 14), calibrated "
+            "on Random alone (docs/results/README.md, 17.6 and 18); 8 was the calibration "
+            "under 'either'.",
             ge=1,
             le=COUNT_MAX,
         ),
-    ] = 8
+    ] = 12
     obstacle_rule: Annotated[
         Literal["onset", "tick", "access_or_crush"],
         _doc(
@@ -336,24 +341,22 @@ class RewardConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     turn_rule: Annotated[
         Literal["same_direction", "either", "place"],
         _doc(
-            "Reading of the paper's 'keep turning at the same place': a run is consecutive "
-            "turns in either direction ('either', the default) or in one direction "
-            "('same_direction': right after left starts a new run), or turns in either "
-            "direction that a reverse does not end ('place': a reverse, 0.8 mm an action at "
-            "the calibrated backward_speed 1, leaves the robot at the same place and neither "
-            "ends nor lengthens the run; forward, no action or a goal ends it).  'place' is not "
-            "the default: with turn_run_length 8 Random Search falls out of the paper's +140 "
-            "range in every room measured, and keeps it at 12 (docs/results/README.md, 17.5-17.6)."
-            "  "
-            "'either' because a robot "
-            "that turns right and left by turns stays at the same place, and under "
-            "'same_direction' pays nothing for it: in rooms/wall over 20,000 steps PS spent "
-            "4518 ticks a run in runs of 20 or more turns, and one partition run turned back "
-            "and forth within 2 mm for its last 11,000 ticks ('either': 20 ticks a run).  "
-            "Random Search keeps fact (b) under both: +93.8 / +133.6 at 5000 steps in the "
-            "default room of the previous calibration (docs/results/README.md, section 8)."
+            "Reading of the paper's 'keep turning at the same place': a run is turns in "
+            "either direction that a reverse does not end ('place', the default: a reverse, "
+            "0.8 mm an action at the calibrated backward_speed 1, leaves the robot at the "
+            "same place and neither ends nor lengthens the run; forward, no action or a "
+            "goal's reset ends it), or consecutive turns in either direction ('either': any "
+            "other action ends the run), or in one direction ('same_direction': right after "
+            "left starts a new run).  'place' because under 'either' On-line PS turned at "
+            "the same place with reverses between the turns, unpenalised: in the default "
+            "room 712 turns a run past a spell's 8th, 2 % of them paid "
+            "(docs/results/README.md, 17.5; the default since section 18, with "
+            "turn_run_length 12 calibrated on Random alone).  'either' before it because "
+            "under 'same_direction' a robot turning right and left by turns paid nothing: in "
+            "rooms/wall over 20,000 steps PS spent 4518 ticks a run in runs of 20 or more "
+            "turns (section 8)."
         ),
-    ] = "either"
+    ] = "place"
     goal_light_combine: Annotated[
         Literal["mean", "min"],
         _doc(

@@ -23,18 +23,18 @@ are the ones calibrated on the paper's Random Search, ``docs/results/calibration
   onset plus every tick whose action drives further into the contact (forward with a front
   sensor, backward with a rear one at the contact level).
 * **turning in place** (``turn_penalty``, -4), "keep turning at the same place": the last
-  action was a turn that makes the run of turns longer than ``turn_run_length`` (default 8,
-  i.e. 0.8 s at the paper's 0.1 s tick).  ``turn_rule``: ``"either"`` (default) counts
-  turns in both directions, since turning right and left by turns also stays at the same
-  place; ``"same_direction"`` counts turns in one direction, so the other turn starts a new run.
-  Every further turn of the run is penalised again; any other action ends the run, and so
-  does a tick without an action (``last_action=None``: the first tick, or one after a lost
-  tick when the motors were stopped).  ``"place"`` counts turns in both directions and lets a
-  reverse neither end nor lengthen the run: only forward, no action or a goal's reset ends
-  it.  That reads "at the same place" for a reverse that barely moves the robot (the
-  calibrated 1 pulse / 10 ms: 0.8 mm an action), where turns broken by reverses keep the
-  robot where it was;
-  ``tests/benchmarks/still_spells.py`` measures how much turning the other readings miss so.
+  action was a turn that makes the run of turns longer than ``turn_run_length`` (default 12,
+  i.e. 1.2 s at the paper's 0.1 s tick, 166 degrees).  ``turn_rule``: ``"place"`` (default)
+  counts turns in both directions and lets a reverse neither end nor lengthen the run: only
+  forward, no action (``last_action=None``: the first tick, or one after a lost tick when the
+  motors were stopped) or a goal's reset ends it.  That reads "at the same place" for a
+  reverse that barely moves the robot (the calibrated 1 pulse / 10 ms: 0.8 mm an action),
+  where turns broken by reverses keep the robot where it was.  ``"either"`` counts
+  consecutive turns in both directions, since turning right and left by turns also stays at
+  the same place, and any other action ends the run; ``"same_direction"`` counts turns in
+  one direction, so the other turn starts a new run.  Every further turn of the run is
+  penalised again, and only a turn is (a reverse inside a long ``"place"`` run is not).
+  ``tests/benchmarks/still_spells.py`` measures how much turning a reading misses.
 * otherwise 0.
 
 How they combine: as in the paper's R, which is a list of cases, **rewards never add**; the

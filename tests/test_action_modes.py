@@ -53,6 +53,8 @@ PREVIOUS_CALIBRATION = {
     "sim.arena": str(PREVIOUS_DEFAULT_ROOM),
     "actions.backward_speed": 2,
     "reward.goal_light_max": 100,
+    "reward.turn_rule": "either",  # the turning reading of that time (section 18 replaced it)
+    "reward.turn_run_length": 8,
 }
 
 PYTHON = sys.executable

@@ -234,7 +234,7 @@ async def _fast_loop_ticks(config: Config, steps: int) -> tuple[list[tuple], dic
     return ticks, firmware.robot.get_state()
 
 
-@pytest.mark.parametrize(("arena", "seed", "steps"), [("open", 4, 800), ("default", 0, 300)])
+@pytest.mark.parametrize(("arena", "seed", "steps"), [("open", 3, 800), ("default", 0, 300)])
 def test_env_equals_the_fast_loop(arena: str, seed: int, steps: int) -> None:
     """The actions the learner chose in a --fast run, replayed in the env seeded with the
     run's seed, give that run's readings and rewards at every tick, across goals; the

@@ -62,7 +62,8 @@ def test_obstacle_on_any_proximity_sensor_at_or_above_the_threshold(sensor: int)
 
 
 def test_default_readings_are_the_calibrated_ones() -> None:
-    assert DEFAULT.obstacle_rule == "onset" and DEFAULT.turn_rule == "either"
+    assert DEFAULT.obstacle_rule == "onset" and DEFAULT.turn_rule == "place"
+    assert DEFAULT.turn_run_length == 12  # calibrated on Random under "place" (section 18)
     assert DEFAULT.goal_reached_by == "move"
     assert DEFAULT.goal_light_combine == "min" and DEFAULT.goal_light_sensors == tuple(range(8))
 
@@ -105,12 +106,14 @@ def test_same_direction_reading_restarts_the_run_when_the_turn_changes_sense() -
     assert outs[-1].kind == "turning" and outs[-1].reward == DEFAULT.turn_penalty
 
 
-def test_default_either_reading_penalises_turning_right_and_left_by_turns() -> None:
-    det = RewardDetector(DEFAULT)
-    n = DEFAULT.turn_run_length
+@pytest.mark.parametrize("rule", ["either", "place"])
+def test_either_and_place_readings_penalise_turning_right_and_left_by_turns(rule: str) -> None:
+    cfg = RewardConfig(turn_rule=rule)  # type: ignore[arg-type]
+    det = RewardDetector(cfg)
+    n = cfg.turn_run_length
     outs = [det.assess(readings(), RIGHT if i % 2 else LEFT) for i in range(n + 3)]
     assert [o.turning for o in outs] == [False] * n + [True] * 3
-    assert outs[-1].reward == DEFAULT.turn_penalty and det.turn_run == n + 3
+    assert outs[-1].reward == cfg.turn_penalty and det.turn_run == n + 3
     assert not det.assess(readings(), FORWARD).turning and det.turn_run == 0
 
 
@@ -124,8 +127,8 @@ def test_place_reading_lets_a_reverse_neither_end_nor_lengthen_the_run() -> None
     assert [o.turning for o in turns] == [False] * n + [True] * 2
     assert not any(o.turning for i, o in enumerate(outs) if i % 2)  # a reverse is no turn
     assert det.turn_run == n + 2
-    # under the default reading the same actions never make a run past 1
-    either = RewardDetector(DEFAULT)
+    # under the "either" reading the same actions never make a run past 1
+    either = RewardDetector(RewardConfig(turn_rule="either"))
     assert not any(
         either.assess(readings(), BACKWARD if i % 2 else RIGHT).turning for i in range(2 * n + 3)
     )

@@ -6,7 +6,11 @@
 # docs/results/README.md name those readings.  The records of sections 11 and 12 made under the
 # previous calibration of the motion and the goal area (the reverse at 2 pulses / 10 ms,
 # goal_light_max 100; section 13 replaced it) are rerun here with it pinned (PREVIOUS below):
-# sensitivity/, room_family/ and ceiling/probes/goal_by_pose.txt.
+# sensitivity/, room_family/ and ceiling/probes/goal_by_pose.txt.  The records of sections 13-17,
+# made under the turning reading that section 18 replaced (turn_rule "either", 8 turns), are
+# rerun with it pinned (EITHER8 below): room_family_b1_g150/, time_scale/, route_decided/,
+# ceiling/search_default_b1_g150_hold_states.txt, credit_ablation/, still_spells/ and
+# turn_rule_place/; the family under today's defaults is room_family_place_12/.
 #
 #     tests/benchmarks/rerun_results.sh            # everything (about 100 minutes on 2 cores)
 #     tests/benchmarks/rerun_results.sh default    # only the folders whose path contains "default"
@@ -16,7 +20,9 @@ KR=.venv/bin/khepera-rt
 R=docs/results
 ROOMS=$R/calibration/rooms
 only=${1:-}
-PREVIOUS=(--set actions.backward_speed=2 --set reward.goal_light_max=100)
+# the turning reading of sections 9-17 (section 18 made "place" with 12 turns the default)
+EITHER8=(--set reward.turn_rule=either --set reward.turn_run_length=8)
+PREVIOUS=(--set actions.backward_speed=2 --set reward.goal_light_max=100 "${EITHER8[@]}")
 
 run() {  # run OUT ARGS...: one experiment into OUT, replacing what was there
     local out=$1
@@ -64,13 +70,17 @@ sweep learner_decay learner.decay=0.25,0.5,0.9,0.95
 sweep learner_decay_on learner.decay_on=every_step,rule_change
 sweep learner_child_weights learner.child_weights=parent,w0
 sweep reward_obstacle_rule reward.obstacle_rule=onset,tick
-sweep reward_turn_rule reward.turn_rule=either,same_direction
+sweep reward_turn_rule reward.turn_rule=place,either,same_direction
+sweep reward_turn_run_length reward.turn_run_length=12,8
 sweep reward_goal_reached_by reward.goal_reached_by=move,any_action
 run $R/options/backward_speed_8 --no-plots --set actions.backward_speed=8
 run $R/options/turn_speed_16 --no-plots --set actions.turn_speed=16
 run $R/options/goal_front_pair_mean --no-plots --set reward.goal_light_combine=mean \
     --set "reward.goal_light_sensors=[2,3]"
 run $R/options/open_no_obstacle_penalty --no-plots --arena open --set reward.obstacle_penalty=0
+# the defaults before section 18: the turning reading "either" with 8 turns
+run $R/options/previous_turn_reading --no-plots "${EITHER8[@]}"
+run $R/options/previous_turn_reading_aliased --no-plots --arena aliased "${EITHER8[@]}"
 
 if [[ -z $only || ceiling == *$only* ]]; then
     echo "== $R/ceiling/ceiling.txt" >&2
@@ -79,24 +89,36 @@ if [[ -z $only || ceiling == *$only* ]]; then
         > ../../$R/ceiling/ceiling.txt)
 fi
 
-# The family of Fig. 3-like rooms under today's defaults (docs/results/README.md, section 13):
+# The family of Fig. 3-like rooms under today's defaults (docs/results/README.md, section 18):
 # draws and calibrates its rooms on facts (a) and (b), runs the learners in those that meet
-# both, then reruns the same rooms at 20,000 steps (about 7 minutes) and diagnoses every room.
+# both, then reruns the same rooms at 20,000 steps (about 15 minutes together).
+if [[ -z $only || room_family_place_12 == *$only* ]]; then
+    echo "== $R/room_family_place_12" >&2
+    rm -rf $R/room_family_place_12
+    .venv/bin/python tests/benchmarks/room_family.py --out $R/room_family_place_12 > /dev/null
+    .venv/bin/python tests/benchmarks/room_family.py --from $R/room_family_place_12 \
+        --steps 20000 --runs 10 --out $R/room_family_place_12/steps_20000 > /dev/null
+fi
+# Section 13's family, under the turning reading of sections 9-17 (EITHER8): the same, and
+# diagnoses every room.
 if [[ -z $only || room_family_b1_g150 == *$only* ]]; then
     echo "== $R/room_family_b1_g150" >&2
     rm -rf $R/room_family_b1_g150
-    .venv/bin/python tests/benchmarks/room_family.py --out $R/room_family_b1_g150 > /dev/null
+    .venv/bin/python tests/benchmarks/room_family.py --out $R/room_family_b1_g150 \
+        "${EITHER8[@]}" > /dev/null
     .venv/bin/python tests/benchmarks/room_family.py --from $R/room_family_b1_g150 \
-        --steps 20000 --runs 10 --out $R/room_family_b1_g150/steps_20000 > /dev/null
+        --steps 20000 --runs 10 --out $R/room_family_b1_g150/steps_20000 "${EITHER8[@]}" \
+        > /dev/null
     for n in 001 012; do
         run $R/room_family_b1_g150/random_contact/family-$n --no-plots --methods random \
-            --runs 10 --steps 20000 --arena $R/room_family_b1_g150/rooms/family-$n.toml
+            --runs 10 --steps 20000 --arena $R/room_family_b1_g150/rooms/family-$n.toml \
+            "${EITHER8[@]}"
     done
     mkdir -p $R/room_family_b1_g150/diagnosis
     for room in $R/room_family_b1_g150/rooms/family-*.toml; do  # about 22 minutes
         n=$(basename "$room" .toml)
         (cd tests/benchmarks && ../../.venv/bin/python diagnose_policy.py --runs 10 \
-            --steps 20000 --arena "../../$room" --method profit_sharing \
+            --steps 20000 --arena "../../$room" --method profit_sharing "${EITHER8[@]}" \
             > ../../$R/room_family_b1_g150/diagnosis/${n}_profit_sharing_20k.txt)
     done
 fi
@@ -106,8 +128,9 @@ if [[ -z $only || time_scale == *$only* ]]; then
     echo "== $R/time_scale" >&2
     mkdir -p $R/time_scale
     TS=tests/benchmarks/time_scale.py
-    .venv/bin/python $TS --rooms $R/room_family_b1_g150/rooms > $R/time_scale/room_family_b1_g150.txt
-    .venv/bin/python $TS --rooms $R/room_family_b1_g150/rooms --method random \
+    .venv/bin/python $TS --rooms $R/room_family_b1_g150/rooms "${EITHER8[@]}" \
+        > $R/time_scale/room_family_b1_g150.txt
+    .venv/bin/python $TS --rooms $R/room_family_b1_g150/rooms --method random "${EITHER8[@]}" \
         > $R/time_scale/room_family_b1_g150_random.txt
     .venv/bin/python $TS --rooms $R/room_family/rooms "${PREVIOUS[@]}" \
         > $R/time_scale/room_family_previous.txt
@@ -123,12 +146,13 @@ if [[ -z $only || room_family == *$only* ]]; then
         --runs 10 --out $R/room_family/steps_20000 "${PREVIOUS[@]}" > /dev/null
     for g in 125 150 200 250; do
         .venv/bin/python tests/benchmarks/room_family.py --random-only \
-            --set actions.backward_speed=2 --set reward.goal_light_max=$g \
+            --set actions.backward_speed=2 --set reward.goal_light_max=$g "${EITHER8[@]}" \
             --out $R/room_family/calibration_goal_light/g$g > /dev/null
     done
     for v in 1:100 3:100 1:150; do
         .venv/bin/python tests/benchmarks/room_family.py --random-only \
             --set actions.backward_speed=${v%%:*} --set reward.goal_light_max=${v##*:} \
+            "${EITHER8[@]}" \
             --out $R/room_family/calibration_motion/b${v%%:*}_g${v##*:} > /dev/null
     done
     mkdir -p $R/room_family/diagnosis
@@ -156,11 +180,11 @@ if [[ -z $only || route_decided == *$only* ]]; then
     # ceiling/search_default_b1_g150.txt's policy; the search itself is not rerun here)
     echo "== $R/route_decided" >&2
     ROUTE=0:forward,81:forward,1:forward,82:turn_right,84:turn_right
-    RD="../../.venv/bin/python route_decided.py --route $ROUTE"
+    RD="../../.venv/bin/python route_decided.py ${EITHER8[*]} --route $ROUTE"
     (cd tests/benchmarks && O=../../$R/route_decided &&
         $RD > $O/default.txt &&
         $RD --threshold 0.3 > $O/default_threshold_0.3.txt &&
-        ../../.venv/bin/python route_decided.py --route 0:forward,81:forward \
+        ../../.venv/bin/python route_decided.py "${EITHER8[@]}" --route 0:forward,81:forward \
             > $O/default_0_81.txt &&
         $RD --set learner.decay_on=rule_change > $O/decay_on_rule_change.txt &&
         $RD --set learner.trace=loop_free > $O/trace_loop_free.txt &&
@@ -168,7 +192,7 @@ if [[ -z $only || route_decided == *$only* ]]; then
         $RD --set learner.decay=0.965 > $O/decay_0.965.txt &&
         $RD --steps 100000 > $O/default_100k.txt)
     rm -rf $R/route_decided/decay_5000
-    $KR experiment --quiet --no-plots --sweep learner.decay=0.9,0.95,0.965 \
+    $KR experiment --quiet --no-plots --sweep learner.decay=0.9,0.95,0.965 "${EITHER8[@]}" \
         --methods profit_sharing,partition --out $R/route_decided/decay_5000 > /dev/null
 fi
 if [[ -z $only || hold_states == *$only* || ceiling == *$only* ]]; then
@@ -182,13 +206,13 @@ if [[ -z $only || hold_states == *$only* || ceiling == *$only* ]]; then
         echo "# cd tests/benchmarks && ../../.venv/bin/python policy_search.py --load" \
             "../../docs/results/ceiling/search_default_b1_g150_mu.npy --hold-states STATES"
         for s in 0 81 0,81 1,82,84 0,81,1,82,84; do
-            (cd tests/benchmarks && ../../.venv/bin/python policy_search.py \
+            (cd tests/benchmarks && ../../.venv/bin/python policy_search.py "${EITHER8[@]}" \
                 --load ../../docs/results/ceiling/search_default_b1_g150_mu.npy \
                 --hold-states $s | grep 'only (w0')
         done
         # section 15: state 81 held at the same strength for another action
         for a in turn_right turn_left backward; do
-            (cd tests/benchmarks && ../../.venv/bin/python policy_search.py \
+            (cd tests/benchmarks && ../../.venv/bin/python policy_search.py "${EITHER8[@]}" \
                 --load ../../docs/results/ceiling/search_default_b1_g150_mu.npy \
                 --hold-states 0,81 --hold-as 81:$a | grep 'only (w0')
         done
@@ -206,14 +230,14 @@ if [[ -z $only || exit_81 == *$only* ]]; then
         for f in ../../$R/room_family_b1_g150/rooms/family-*.toml default; do
             n=$(basename $f .toml)
             for m in profit_sharing random; do
-                ../../.venv/bin/python route_decided.py --arena $f --route 0:forward,81:forward \
+                ../../.venv/bin/python route_decided.py "${EITHER8[@]}" --arena $f --route 0:forward,81:forward \
                     --method $m > $O/${n}_$m.txt
             done
         done &&
-        ../../.venv/bin/python route_decided.py --route 0:forward,81:forward \
+        ../../.venv/bin/python route_decided.py "${EITHER8[@]}" --route 0:forward,81:forward \
             --method partition > $O/default_partition.txt &&
         for n in 1000 5000; do
-            ../../.venv/bin/python route_decided.py --route 0:forward,81:forward --steps $n \
+            ../../.venv/bin/python route_decided.py "${EITHER8[@]}" --route 0:forward,81:forward --steps $n \
                 > $O/default_profit_sharing_$n.txt
         done &&
         ../../.venv/bin/python exit_81_table.py $O/*_profit_sharing.txt $O/*_random.txt > $O/table.md &&
@@ -227,7 +251,7 @@ if [[ -z $only || exit_81 == *$only* ]]; then
                 "--load MU --hold-states 0,81 --hold-as 81:ACTION)"
             for room in family-006 family-001 family-000; do
                 for a in forward turn_right; do
-                    ../../.venv/bin/python policy_search.py \
+                    ../../.venv/bin/python policy_search.py "${EITHER8[@]}" \
                         --arena ../../$R/room_family_b1_g150/rooms/$room.toml \
                         --load ../../$R/ceiling/search_default_b1_g150_mu.npy \
                         --hold-states 0,81 --hold-as 81:$a | grep 'only (w0' | sed "s/^/$room: /"
@@ -239,7 +263,7 @@ if [[ -z $only || exit_81 == *$only* ]]; then
             echo "# family-006 as in hold_as_family.txt, 40 runs x 5000 steps, seed 0 (the" \
                 "first 20 runs are those of hold_as_family.txt)"
             for a in forward turn_right; do
-                ../../.venv/bin/python policy_search.py --runs 40 \
+                ../../.venv/bin/python policy_search.py "${EITHER8[@]}" --runs 40 \
                     --arena ../../$R/room_family_b1_g150/rooms/family-006.toml \
                     --load ../../$R/ceiling/search_default_b1_g150_mu.npy \
                     --hold-states 0,81 --hold-as 81:$a | grep 'only (w0' | sed "s/^/family-006: /"
@@ -252,7 +276,7 @@ if [[ -z $only || credit_ablation == *$only* ]]; then
     C=$R/credit_ablation
     echo "== $C" >&2
     mkdir -p $C
-    (cd tests/benchmarks && CA="../../.venv/bin/python credit_ablation.py" &&
+    (cd tests/benchmarks && CA="../../.venv/bin/python credit_ablation.py ${EITHER8[*]}" &&
         $CA --runs 40 --condition none --condition 81:both --condition 81:goals \
             --condition 81:penalties --condition '~81:penalties' --condition all:penalties \
             --condition all:goals > ../../$C/default.txt &&
@@ -293,7 +317,7 @@ if [[ -z $only || credit_ablation_2 == *$only* ]]; then
     F=../../$R/room_family_b1_g150/rooms
     echo "== $C (section 17)" >&2
     mkdir -p $C
-    (cd tests/benchmarks && CA="../../.venv/bin/python credit_ablation.py" &&
+    (cd tests/benchmarks && CA="../../.venv/bin/python credit_ablation.py ${EITHER8[*]}" &&
         $CA --runs 40 --condition '~0:both' --condition none --condition '~0-80:both' \
             > ../../$C/ps_vs_state_0_default.txt &&
         for n in 000 006 020; do
@@ -342,16 +366,17 @@ if [[ -z $only || still_spells == *$only* || turn_rule_place == *$only* ]]; then
     O=$R/still_spells
     echo "== $O" >&2
     mkdir -p $O
-    (cd tests/benchmarks && SS="../../.venv/bin/python still_spells.py" &&
+    (cd tests/benchmarks && SS="../../.venv/bin/python still_spells.py ${EITHER8[*]}" &&
         $SS --runs 40 --condition none --condition 81:both --condition 81:goals \
             --condition all:both > ../../$O/default.txt &&
         $SS --runs 40 --condition none --condition 81:both --condition all:both \
-            --set reward.turn_rule=place > ../../$O/default_place.txt)
+            --set reward.turn_rule=place > ../../$O/default_place.txt)  # 8 turns (EITHER8)
     rm -rf $R/turn_rule_place/default $R/turn_rule_place/family_random
     $KR experiment --quiet --no-plots --sweep reward.turn_rule=either,place \
-        --out $R/turn_rule_place/default
+        --set reward.turn_run_length=8 --out $R/turn_rule_place/default
     .venv/bin/python tests/benchmarks/room_family.py --from $R/room_family_b1_g150 \
-        --random-only --set reward.turn_rule=place --out $R/turn_rule_place/family_random \
+        --random-only --set reward.turn_rule=place --set reward.turn_run_length=8 \
+        --out $R/turn_rule_place/family_random \
         > /dev/null
     # section 17.6: the run length under "place", calibrated on Random alone over the family
     for n in 9 10 11 12 16 20 24 32; do
@@ -368,13 +393,25 @@ if [[ -z $only || still_spells == *$only* || turn_rule_place == *$only* ]]; then
         --out $R/turn_rule_place/family_run_12 > /dev/null
     (cd tests/benchmarks && PR="../../.venv/bin/python paired_readings.py" &&
         L12="reward.turn_rule=place;reward.turn_run_length=12" &&
-        $PR --runs 40 --config default --config reward.turn_rule=place --config "$L12" \
-            > ../../$R/turn_rule_place/paired_default_profit_sharing.txt &&
-        $PR --runs 40 --method partition --config default --config "$L12" \
+        E8="reward.turn_rule=either;reward.turn_run_length=8" &&
+        $PR --runs 40 --config "$E8" --config "reward.turn_rule=place;reward.turn_run_length=8" \
+            --config "$L12" > ../../$R/turn_rule_place/paired_default_profit_sharing.txt &&
+        $PR --runs 40 --method partition --config "$E8" --config "$L12" \
             > ../../$R/turn_rule_place/paired_default_partition.txt &&
-        $PR --runs 160 --config default --config "$L12" \
+        $PR --runs 160 --config "$E8" --config "$L12" \
             > ../../$R/turn_rule_place/paired_default_profit_sharing_160_runs.txt &&
         ../../.venv/bin/python still_spells.py --runs 40 --condition none --condition 81:both \
             --condition all:both --set reward.turn_rule=place --set reward.turn_run_length=12 \
             > ../../$R/still_spells/default_place_run_12.txt)
+fi
+if [[ -z $only || section_18 == *$only* ]]; then  # (not "place_12": the family block matches it)
+    # section 18, under today's defaults ("place", 12 turns): state 81 at w0 over 160 PS runs,
+    # as section 17.4 did under "either" with 8 turns, and PS's time scale over the family
+    # drawn under them (about 15 minutes)
+    echo "== $R/credit_ablation/place_12_default_81_160_runs.txt" >&2
+    (cd tests/benchmarks && ../../.venv/bin/python credit_ablation.py --runs 160 \
+        --condition none --condition 81:both \
+        > ../../$R/credit_ablation/place_12_default_81_160_runs.txt)
+    .venv/bin/python tests/benchmarks/time_scale.py --rooms $R/room_family_place_12/rooms \
+        > $R/time_scale/room_family_place_12.txt
 fi
