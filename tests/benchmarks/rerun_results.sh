@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Rerun every experiment folder of docs/results/ that reports the current defaults, with the
 # commands docs/results/README.md lists (seeded: the same code gives the same files, except for
-# the wall-time lines).  The investigation folders made under earlier readings (calibration
+# the wall-time lines; a block rerun with a reading pinned also writes the pinned --sets into
+# its header or recorded command line).  The investigation folders made under earlier readings (calibration
 # passes 1-4, diagnosis/, ceiling/probes/) are not rerun here; their commands in
 # docs/results/README.md name those readings.  The records of sections 11 and 12 made under the
 # previous calibration of the motion and the goal area (the reverse at 2 pulses / 10 ms,
@@ -78,6 +79,11 @@ run $R/options/turn_speed_16 --no-plots --set actions.turn_speed=16
 run $R/options/goal_front_pair_mean --no-plots --set reward.goal_light_combine=mean \
     --set "reward.goal_light_sensors=[2,3]"
 run $R/options/open_no_obstacle_penalty --no-plots --arena open --set reward.obstacle_penalty=0
+# Random Search under the reward readings (the sweeps above run the learners only)
+run $R/options/random_reward_obstacle_rule --no-plots --methods random \
+    --sweep reward.obstacle_rule=onset,tick
+run $R/options/random_reward_turn_rule --no-plots --methods random \
+    --sweep reward.turn_rule=place,either,same_direction
 # the defaults before section 18: the turning reading "either" with 8 turns
 run $R/options/previous_turn_reading --no-plots "${EITHER8[@]}"
 run $R/options/previous_turn_reading_aliased --no-plots --arena aliased "${EITHER8[@]}"
