@@ -420,4 +420,17 @@ if [[ -z $only || section_18 == *$only* ]]; then  # (not "place_12": the family 
         > ../../$R/credit_ablation/place_12_default_81_160_runs.txt)
     .venv/bin/python tests/benchmarks/time_scale.py --rooms $R/room_family_place_12/rooms \
         > $R/time_scale/room_family_place_12.txt
+    # rooms/wall, where PS got fewer goals under today's reading: paired with the previous
+    # reading (40 runs, then 160 that include them), and the turning spells under each
+    O=$R/turn_rule_place/wall
+    mkdir -p $O
+    (cd tests/benchmarks && W=../../$R/calibration/rooms/wall.toml &&
+        PR="../../.venv/bin/python paired_readings.py --arena $W" &&
+        E8="reward.turn_rule=either;reward.turn_run_length=8" &&
+        $PR --runs 40 --config "$E8" --config default > ../../$O/paired_profit_sharing.txt &&
+        $PR --runs 160 --config "$E8" --config default \
+            > ../../$O/paired_profit_sharing_160_runs.txt &&
+        SS="../../.venv/bin/python still_spells.py --arena $W --runs 40 --condition none" &&
+        $SS "${EITHER8[@]}" > ../../$O/still_spells_either_8.txt &&
+        $SS > ../../$O/still_spells_place_12.txt)
 fi
