@@ -417,7 +417,14 @@ if [[ -z $only || section_18 == *$only* ]]; then  # (not "place_12": the family 
     echo "== $R/credit_ablation/place_12_default_81_160_runs.txt" >&2
     (cd tests/benchmarks && ../../.venv/bin/python credit_ablation.py --runs 160 \
         --condition none --condition 81:both \
-        > ../../$R/credit_ablation/place_12_default_81_160_runs.txt)
+        > ../../$R/credit_ablation/place_12_default_81_160_runs.txt &&
+        ../../.venv/bin/python credit_ablation.py --runs 160 --condition none \
+            --condition 81:goals --condition 81:penalties \
+            > ../../$R/credit_ablation/place_12_default_81_by_credit_160_runs.txt &&
+        # 17.6's paired comparison of the two readings again, on seeds never run before
+        ../../.venv/bin/python paired_readings.py --runs 160 --seed 1 \
+            --config "reward.turn_rule=either;reward.turn_run_length=8" --config default \
+            > ../../$R/turn_rule_place/paired_default_profit_sharing_160_runs_seed_1.txt)
     .venv/bin/python tests/benchmarks/time_scale.py --rooms $R/room_family_place_12/rooms \
         > $R/time_scale/room_family_place_12.txt
     # rooms/wall, where PS got fewer goals under today's reading: paired with the previous
