@@ -13,7 +13,7 @@
 # ceiling/search_default_b1_g150_hold_states.txt, credit_ablation/, still_spells/ and
 # turn_rule_place/; the family under today's defaults is room_family_place_12/.
 #
-#     tests/benchmarks/rerun_results.sh            # everything (about 100 minutes on 2 cores)
+#     tests/benchmarks/rerun_results.sh            # everything (about two hours on a 2-core AMD EPYC)
 #     tests/benchmarks/rerun_results.sh default    # only the folders whose path contains "default"
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -413,7 +413,7 @@ fi
 if [[ -z $only || section_18 == *$only* ]]; then  # (not "place_12": the family block matches it)
     # section 18, under today's defaults ("place", 12 turns): state 81 at w0 over 160 PS runs,
     # as section 17.4 did under "either" with 8 turns, and PS's time scale over the family
-    # drawn under them (about 15 minutes)
+    # drawn under them, then rooms/wall and state 81 again (about 12 minutes)
     echo "== $R/credit_ablation/place_12_default_81_160_runs.txt" >&2
     (cd tests/benchmarks && ../../.venv/bin/python credit_ablation.py --runs 160 \
         --condition none --condition 81:both \
