@@ -427,7 +427,9 @@ if [[ -z $only || section_18 == *$only* ]]; then  # (not "place_12": the family 
             > ../../$R/turn_rule_place/paired_default_profit_sharing_160_runs_seed_1.txt &&
         # section 15's reading of state 81 (the rule that left it before each goal), today
         ../../.venv/bin/python route_decided.py --route 0:forward,81:forward \
-            > ../../$R/route_decided/place_12_default_0_81.txt)
+            > ../../$R/route_decided/place_12_default_0_81.txt &&
+        ../../.venv/bin/python route_decided.py --route 0:forward,81:forward --steps 5000 \
+            > ../../$R/route_decided/place_12_default_0_81_5000.txt)
     .venv/bin/python tests/benchmarks/time_scale.py --rooms $R/room_family_place_12/rooms \
         > $R/time_scale/room_family_place_12.txt
     # rooms/wall, where PS got fewer goals under today's reading: paired with the previous
