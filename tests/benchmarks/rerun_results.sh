@@ -442,6 +442,8 @@ if [[ -z $only || section_18 == *$only* ]]; then  # (not "place_12": the family 
         $PR --runs 40 --config "$E8" --config default > ../../$O/paired_profit_sharing.txt &&
         $PR --runs 160 --config "$E8" --config default \
             > ../../$O/paired_profit_sharing_160_runs.txt &&
+        $PR --runs 160 --seed 1 --config "$E8" --config default \
+            > ../../$O/paired_profit_sharing_160_runs_seed_1.txt &&
         SS="../../.venv/bin/python still_spells.py --arena $W --runs 40 --condition none" &&
         $SS "${EITHER8[@]}" > ../../$O/still_spells_either_8.txt &&
         $SS > ../../$O/still_spells_place_12.txt)
