@@ -234,6 +234,8 @@ async def _fast_loop_ticks(config: Config, steps: int) -> tuple[list[tuple], dic
     return ticks, firmware.robot.get_state()
 
 
+# open seed 3: a run with goals (four in 800 ticks under today's defaults), so the replay
+# crosses episodes
 @pytest.mark.parametrize(("arena", "seed", "steps"), [("open", 3, 800), ("default", 0, 300)])
 def test_env_equals_the_fast_loop(arena: str, seed: int, steps: int) -> None:
     """The actions the learner chose in a --fast run, replayed in the env seeded with the

@@ -12,24 +12,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "benchmarks"))
 
 import route_light  # noqa: E402
+from _arenas import CORRIDOR  # noqa: E402
 
 from khepera_rt.learn.encoding import TABLE1  # noqa: E402
 from khepera_rt.sim import load_arena  # noqa: E402
 from khepera_rt.sim.robot import SimulatedKhepera  # noqa: E402
 from khepera_rt.sim.route import action_motion  # noqa: E402
-
-CORRIDOR = """
-name = "corridor"
-[boundary]
-points = [[0, 0], [1000, 0], [1000, 200], [0, 200], [0, 0]]
-[lamp]
-position = [900, 100]
-[start]
-pose = [200, 100, {heading}]
-[goal]
-center = [900, 100]
-radius = 100
-"""
 
 
 def lamp_ahead_at(room: str, x: float, heading_rad: float) -> bool:

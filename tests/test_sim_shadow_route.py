@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 import pytest
+from _arenas import CORRIDOR
 
 from khepera_rt.config import ActionConfig, RewardConfig
 from khepera_rt.sim import ArenaError, load_arena
@@ -90,18 +91,6 @@ def test_bad_heights_are_refused_by_name(tmp_path: Path, text: str, field: str) 
         load_arena(path)
 
 
-OPEN = """
-name = "corridor"
-[boundary]
-points = [[0, 0], [1000, 0], [1000, 200], [0, 200], [0, 0]]
-[lamp]
-position = [900, 100]
-[start]
-pose = [200, 100, {heading}]
-[goal]
-center = [900, 100]
-radius = 100
-"""
 
 
 @pytest.mark.parametrize(("heading", "backward"), [(0, 2), (180, 2), (180, 8)])
@@ -109,7 +98,7 @@ def test_shortest_route_drives_straight_at_the_lamp(
     tmp_path: Path, heading: int, backward: int
 ) -> None:
     path = tmp_path / "corridor.toml"
-    path.write_text(OPEN.format(heading=heading))
+    path.write_text(CORRIDOR.format(heading=heading))
     arena = load_arena(path)
     actions, reward = ActionConfig(backward_speed=backward), RewardConfig()
     step, back, turn = action_motion(actions)
@@ -143,7 +132,7 @@ def test_shortest_route_drives_straight_at_the_lamp(
 
 
 def test_shortest_route_of_a_closed_off_goal_is_minus_one(tmp_path: Path) -> None:
-    text = OPEN.format(heading=0).replace(
+    text = CORRIDOR.format(heading=0).replace(
         "[lamp]",
         '[[obstacle]]\nname = "wall"\npoints = [[500, 0], [520, 0], [520, 200], [500, 200], '
         "[500, 0]]\n[lamp]",
