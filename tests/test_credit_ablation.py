@@ -217,3 +217,19 @@ def test_clauses_joined_by_plus_make_one_condition() -> None:
     assert took > 0
     assert any(np.any(agent.weights[0] != W0) for agent in hooks.agents)
     assert any(np.any(g > 0) for g in hooks.goal_81), "no goal reached 81: nothing was undone"
+
+
+def test_the_busiest_states_are_listed_by_their_ticks() -> None:
+    config = with_overrides(Config(), {"sim.arena": "open"})
+    specs = make_specs(ExperimentSpec(runs=2, steps=2000, seed=0, config=config,
+                                      methods=("profit_sharing",)))  # fmt: skip
+    outcome = credit_ablation.run_condition(parse_condition("none"), specs, config)
+    lines = credit_ablation.top_state_lines(outcome, 3)
+    assert len(lines) == 4 and "the 3 base states with the most ticks under 'none'" in lines[0]
+    uses = np.sum([t.uses for t in outcome.tallies], axis=0).sum(axis=1)
+    listed = [int(line.split(":")[0]) for line in lines[1:]]
+    assert listed == sorted(listed, key=lambda s: -uses[s])[:3]
+    assert uses[listed[-1]] >= np.sort(uses)[-3]
+    for line in lines[1:]:
+        shares = [int(x) for x in line.split("|")[1].replace("%", "").split()]
+        assert abs(sum(shares) - 100) <= 2  # four rounded shares of one state's ticks

@@ -356,6 +356,21 @@ def parted_81_lines(outcomes: Sequence[Outcome]) -> list[str]:
     return lines
 
 
+def top_state_lines(outcome: Outcome, n: int) -> list[str]:
+    """The ``n`` base states with the most ticks under ``outcome`` (all runs pooled): each
+    one's share of the ticks and of its ticks each action's."""
+    uses = np.sum([t.uses for t in outcome.tallies], axis=0)
+    total = max(int(uses.sum()), 1)
+    lines = [f"\nthe {n} base states with the most ticks under '{outcome.condition.text}' (all "
+             f"runs pooled): the share of the ticks | each action's share of the state's "
+             f"({', '.join(ACTION_NAMES)})"]  # fmt: skip
+    for s in np.argsort(-uses.sum(axis=1), kind="stable")[:n]:
+        here = max(int(uses[s].sum()), 1)
+        shares = " ".join(f"{100 * u / here:3.0f} %" for u in uses[s])
+        lines.append(f"  {int(s):3d}: {100 * uses[s].sum() / total:5.1f} % | {shares}")
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--arena", default="default")
@@ -368,7 +383,11 @@ def main(argv: list[str] | None = None) -> int:
                         choices=("profit_sharing", "partition"))  # fmt: skip
     parser.add_argument("--condition", action="append", default=[], metavar="none|STATES:KIND")
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
+    parser.add_argument("--top-states", type=int, default=0, metavar="N",
+                        help="also list the first condition's N busiest base states")  # fmt: skip
     args = parser.parse_args(argv)
+    if not 0 <= args.top_states <= N_BASE:
+        parser.error(f"--top-states {args.top_states}: 0..{N_BASE}")
     if not args.condition:
         parser.error("give at least one --condition (the first is the reference)")
     if args.runs < 2:
@@ -388,6 +407,8 @@ def main(argv: list[str] | None = None) -> int:
           "every reward")  # fmt: skip
     print("\n".join(outcome_lines(outcomes, args.steps, args.early)))
     print("\n".join(state_81_lines(outcomes)))
+    if args.top_states:
+        print("\n".join(top_state_lines(outcomes[0], args.top_states)))
     return 0
 
 

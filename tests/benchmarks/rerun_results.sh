@@ -448,3 +448,35 @@ if [[ -z $only || section_18 == *$only* ]]; then  # (not "place_12": the family 
         $SS "${EITHER8[@]}" > ../../$O/still_spells_either_8.txt &&
         $SS > ../../$O/still_spells_place_12.txt)
 fi
+
+if [[ -z $only || section_19 == *$only* ]]; then
+    # section 19, under today's defaults: whether a run's first lesson in state 81 sets what the
+    # goals' credit there costs (160 runs, seed 0 and fresh seed 2), each kind of lesson undone
+    # by intervention (--by-exit: fresh seeds 3 and 4 in the default room, seed 3 in three
+    # family rooms), and what PS learns in family-020 beyond state 0, state by state (80 runs,
+    # seeds 0 and 1; about 45 minutes in all)
+    echo "== $R/first_lesson/" >&2
+    mkdir -p $R/first_lesson
+    (cd tests/benchmarks && FL="../../.venv/bin/python first_lesson.py --runs 160" &&
+        $FL > ../../$R/first_lesson/default_81_goals_160_runs.txt &&
+        $FL --seed 2 > ../../$R/first_lesson/default_81_goals_160_runs_seed_2.txt &&
+        $FL --seed 3 --by-exit > ../../$R/first_lesson/by_exit_default_seed_3.txt &&
+        $FL --seed 4 --by-exit > ../../$R/first_lesson/by_exit_default_seed_4.txt &&
+        for N in 000 006 020; do
+            $FL --seed 3 --by-exit --arena ../../$R/room_family_place_12/rooms/family-$N.toml \
+                > ../../$R/first_lesson/by_exit_family-${N}_seed_3.txt || exit 1
+        done)
+    (cd tests/benchmarks && F=../../$R/room_family_place_12/rooms/family-020.toml &&
+        # the states the conditions below add to state 0: the busiest under PS there
+        ../../.venv/bin/python credit_ablation.py --arena $F --runs 20 --condition none \
+            --top-states 12 > ../../$R/credit_ablation/place_12_family-020_top_states.txt &&
+        for seed in 0 1; do
+            out=../../$R/credit_ablation/place_12_localize_family-020.txt
+            [[ $seed == 0 ]] || out=${out%.txt}_seed_$seed.txt
+            ../../.venv/bin/python credit_ablation.py --arena $F --runs 80 --seed $seed \
+                --condition "~0:both" --condition none --condition "~0,81:both" \
+                --condition "~0,9:both" --condition "~0,99:both" --condition "~0,88:both" \
+                --condition "~0,96:both" --condition "~0,18:both" --condition "~0-80:both" \
+                > $out || exit 1
+        done)
+fi

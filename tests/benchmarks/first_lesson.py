@@ -1,0 +1,299 @@
+"""Whether a run's first lesson in state 81 sets what the goals' credit there costs, run by run.
+
+Section 18.4 of ``docs/results/README.md`` found that state 81 (nothing near, the lamp not
+ahead) kept deaf to the goals' credit gives On-line PS more goals at 5000 steps (+0.42 +- 0.28
+over 160 runs), while by then most goals leave 81 by forward into something near, the lesson
+worth having (section 15.2).  A goal teaches 81 the rule that left it last (section 15.1).
+This reads, run by run, whether the cost comes with the run's *first* such lesson:
+
+* every run is run twice on the experiment's loop and seeds, once as it is (``none``) and once
+  under ``--condition`` (default ``81:goals``, as in ``credit_ablation.py``);
+* the first lesson is read on the first: the first goal whose episode went through state 81,
+  the action the robot took on its last tick there, and where that action led;
+* until that goal the two runs are the same run (the condition undoes only credit that reaches
+  81, and no goal's credit does before it), so the first lesson is the same in both, a
+  property of the run before the two differ.  That is checked: every run whose first lesson
+  comes after step S has the same goals at S under both;
+* the paired differences (the condition's goals minus the first's) are then grouped by the
+  first lesson's action, where it led, and when it came.
+
+With ``--by-exit`` it then tests the lessons by intervention, since after the first lesson
+the two runs differ and later lessons are no longer a property of the run: three more
+conditions keep state 81 deaf to the goals whose episode left 81 last by forward, by a turn
+(either), or by a reverse, and learning from every other goal and every penalty as it is.
+Each is paired with ``none`` and with ``--condition``.
+
+Nothing here is a default or a proposal: it reads what PS does.  From ``tests/benchmarks``:
+
+    ../../.venv/bin/python first_lesson.py --runs 160 --steps 20000 --early 5000 --by-exit
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from _machine import cpu_model
+from credit_ablation import AblationHooks, goals_at, parse_condition
+from route_decided import EXIT_KINDS, NOTHING_NEAR_DARK, RouteHooks, exit_kind
+
+from khepera_rt.client import ACTION_NAMES
+from khepera_rt.config import Config, with_overrides
+from khepera_rt.experiment import batched
+from khepera_rt.experiment.run import ExperimentSpec, RunResult, make_specs
+from khepera_rt.experiment.stats import ci_half_width
+
+ROUTE_81 = [(NOTHING_NEAR_DARK, a) for a in range(len(ACTION_NAMES))]
+"""All four rules of state 81, so that :class:`RouteHooks` records P(. | 81) after each goal."""
+
+
+class BothHooks:
+    """:class:`khepera_rt.experiment.batched.LockstepHooks` that run the ablation's credit wrap
+    and the route reader together (each sees every call, the ablation first)."""
+
+    def __init__(self, ablation: AblationHooks, route: RouteHooks) -> None:
+        self.ablation = ablation
+        self.route = route
+
+    def start(self, agents: Sequence[Any]) -> None:
+        self.ablation.start(agents)
+        self.route.start(agents)
+
+    def before_tick(self, k: int) -> None:
+        self.ablation.before_tick(k)
+        self.route.before_tick(k)
+
+    def after_goal(self, robot: int, k: int) -> None:
+        self.ablation.after_goal(robot, k)
+        self.route.after_goal(robot, k)
+
+
+@dataclass(frozen=True)
+class Lesson:
+    """A run's first goal whose episode went through state 81 (read on the run as it is)."""
+
+    tick: int
+    """The goal's tick (its reward read), 1-based as ``RouteHooks`` counts."""
+    action: int
+    """The action of the robot's last tick in 81 before it."""
+    led_to: str
+    """Where that action led (:data:`route_decided.EXIT_KINDS`)."""
+    p_81: tuple[float, ...]
+    """Eq. 1's P(. | 81) right after that goal's credit."""
+
+
+EXIT_GROUPS = {"forward": frozenset({0}), "a turn": frozenset({2, 3}), "a reverse": frozenset({1})}
+"""The lessons of ``--by-exit``: the action(s) by which a goal's episode left state 81 last."""
+
+
+class ExitDeafHooks(RouteHooks):
+    """:class:`RouteHooks` that also undo, in base state 81's row, the credit of every goal
+    whose episode left 81 last by one of ``actions`` (the lessons of that kind); every other
+    goal's credit and every penalty's is kept.  The exit is read as ``RouteHooks`` reads it
+    (``before_tick`` has seen the goal's action when the learner credits the goal)."""
+
+    def __init__(self, actions: frozenset[int]) -> None:
+        super().__init__(ROUTE_81)
+        self.actions = actions
+        self.undone: list[int] = []
+        """Per robot, the goals whose credit to 81 was undone."""
+
+    def start(self, agents: Sequence[Any]) -> None:
+        super().start(agents)
+        self.undone = [0] * len(agents)
+        for i, agent in enumerate(agents):
+            ps = agent._ps
+            ps.credit = self._wrap(i, ps, ps.credit)
+
+    def _wrap(self, robot: int, ps: Any, credit: Any) -> Any:
+        def deaf_credit(reward: float) -> None:
+            left = self._exit_81[robot]
+            if reward <= 0 or left is None or left[0] not in self.actions:
+                credit(reward)
+                return
+            kept = ps._w[NOTHING_NEAR_DARK].copy()
+            credit(reward)
+            ps._w[NOTHING_NEAR_DARK] = kept
+            self.undone[robot] += 1
+
+        return deaf_credit
+
+
+def run_exit_deaf(
+    actions: frozenset[int], specs: Sequence[Any]
+) -> tuple[list[RunResult], ExitDeafHooks]:
+    hooks = ExitDeafHooks(actions)
+    results = batched.run_batch(specs, hooks=hooks)
+    hooks.finish()
+    return results, hooks
+
+
+def first_lesson(route: RouteHooks, robot: int) -> Lesson | None:
+    for g in route.records[robot].goals:
+        if g.exit_81 is not None:
+            return Lesson(g.tick, g.exit_81[0], exit_kind(g.exit_81[1]), tuple(g.p_route))
+    return None
+
+
+def run(condition: str, specs: Sequence[Any], config: Config) -> tuple[list[RunResult], RouteHooks]:
+    ablation = AblationHooks(parse_condition(condition), config.reward.obstacle_penalty,
+                             config.reward.turn_penalty)  # fmt: skip
+    route = RouteHooks(ROUTE_81)
+    results = batched.run_batch(specs, hooks=BothHooks(ablation, route))
+    route.finish()
+    return results, route
+
+
+def mean_ci(xs: Sequence[float]) -> str:
+    """Mean with its sign +- the 95 % t half-width ('-' for fewer than 2)."""
+    if len(xs) < 2:
+        return f"{xs[0]:+.2f} (1 run)" if xs else "-"
+    a = np.asarray(xs, dtype=float)
+    return f"{a.mean():+.2f} +- {float(ci_half_width(a)):.2f}"
+
+
+def group_lines(
+    title: str,
+    groups: dict[str, list[int]],
+    diffs: tuple[list[float], list[float]],
+    ref_goals: list[float],
+    early: int,
+    steps: int,
+) -> list[str]:
+    lines = [f"\nby {title}: runs | paired difference in goals at {early} | at {steps} | the "
+             f"first's goals at {steps}, median"]  # fmt: skip
+    for name, idx in groups.items():
+        if not idx:
+            continue
+        d_early = [diffs[0][i] for i in idx]
+        d_end = [diffs[1][i] for i in idx]
+        got = statistics.median(ref_goals[i] for i in idx)
+        lines.append(f"  {name:>28}: {len(idx):4d} | {mean_ci(d_early):>15} | "
+                     f"{mean_ci(d_end):>15} | {got:.1f}")  # fmt: skip
+    return lines
+
+
+def by_exit_lines(
+    specs: Sequence[Any],
+    ref: Sequence[RunResult],
+    alt: Sequence[RunResult],
+    condition: str,
+    early: int,
+    steps: int,
+) -> list[str]:
+    """The ``--by-exit`` interventions, each paired with ``none`` and with ``condition``."""
+    lines = [f"\nby intervention: 81 deaf to the goals whose episode left it last by ... : goals "
+             f"undone a run | paired difference from 'none' in goals at {early} | at {steps} | "
+             f"from '{condition}' at {early} | at {steps}"]  # fmt: skip
+    for name, actions in EXIT_GROUPS.items():
+        results, hooks = run_exit_deaf(actions, specs)
+        undone = statistics.mean(hooks.undone)
+        cells = []
+        for base in (ref, alt):
+            for stop in (early, steps):
+                cells.append(mean_ci([goals_at(r, stop) - goals_at(b, stop)
+                                      for r, b in zip(results, base, strict=True)]))  # fmt: skip
+        lines.append(f"  {name:>10}: {undone:5.2f} | " + " | ".join(f"{c:>15}" for c in cells))
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--arena", default="default")
+    parser.add_argument("--runs", type=int, default=160)
+    parser.add_argument("--steps", type=int, default=20000)
+    parser.add_argument("--early", type=int, default=5000,
+                        help="also read the goals at this step (a multiple of 1000)")  # fmt: skip
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--condition", default="81:goals", metavar="STATES:KIND")
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
+    parser.add_argument("--by-exit", action="store_true",
+                        help="also keep 81 deaf to one kind of lesson at a time")  # fmt: skip
+    args = parser.parse_args(argv)
+    if args.runs < 2:
+        parser.error(f"--runs {args.runs}: at least 2, for the intervals")
+    if args.early % 1000 or not 0 < args.early <= args.steps:
+        parser.error(f"--early {args.early}: a multiple of 1000 in 1000..--steps")
+    condition = parse_condition(args.condition)
+    if condition.kind is None:
+        parser.error("--condition: give a deaf condition, not 'none' (the first is 'none')")
+    sets = dict(s.split("=", 1) for s in args.set)
+    config = with_overrides(Config(), {"sim.arena": args.arena, **sets})
+    specs = make_specs(ExperimentSpec(runs=args.runs, steps=args.steps, seed=args.seed,
+                                      config=config, methods=("profit_sharing",)))  # fmt: skip
+    t0 = time.perf_counter()
+    ref, ref_route = run("none", specs, config)
+    alt, _ = run(args.condition, specs, config)
+    seconds = time.perf_counter() - t0
+    lessons = [first_lesson(ref_route, i) for i in range(args.runs)]
+    early, steps = args.early, args.steps
+    diffs = (
+        [goals_at(b, early) - goals_at(a, early) for a, b in zip(ref, alt, strict=True)],
+        [float(b.goals - a.goals) for a, b in zip(ref, alt, strict=True)],
+    )
+    ref_goals = [float(r.goals) for r in ref]
+    print(f"# profit_sharing, arena {args.arena}, {args.runs} x {steps} steps, seed {args.seed}, "
+          f"'{args.condition}' against 'none', sets {sets or 'none'} ({cpu_model()}, "
+          f"{seconds:.0f} s)")  # fmt: skip
+    print(f"all runs: paired difference in goals at {early} {mean_ci(diffs[0])}, at {steps} "
+          f"{mean_ci(diffs[1])}")  # fmt: skip
+    # the pairing: until its first lesson a run is the same run under both
+    checks = []
+    for stop in range(1000, steps + 1, 1000):
+        later = [i for i, lesson in enumerate(lessons) if lesson is None or lesson.tick > stop]
+        same = sum(goals_at(ref[i], stop) == goals_at(alt[i], stop) for i in later)
+        checks.append((stop, same, len(later)))
+    broken = [c for c in checks if c[1] != c[2]]
+    shown = ", ".join(f"{s}: {a} of {b}" for s, a, b in checks[:5])
+    verdict = "it holds at every S" if not broken else f"BROKEN at {broken[0][0]}"
+    print("the pairing: runs whose first lesson came after step S (or never) with the same goals "
+          f"at S under both: {shown}{' ...' if len(checks) > 5 else ''}; {verdict}")  # fmt: skip
+    ticks = [lesson.tick for lesson in lessons if lesson is not None]
+    if ticks:
+        q1, q2, q3 = np.percentile(ticks, [25, 50, 75])
+        print(f"the first lesson's tick: median {q2:.0f} [{q1:.0f}, {q3:.0f}] ({len(ticks)} runs "
+              f"of {args.runs} had one)")  # fmt: skip
+    names = ACTION_NAMES
+    by_action: dict[str, list[int]] = {n: [] for n in (*names, f"none by {steps}")}
+    by_place: dict[str, list[int]] = {k: [] for k in EXIT_KINDS}
+    by_when: dict[str, list[int]] = {f"by {early}": [], f"after {early}": [], "never": []}
+    by_both: dict[str, list[int]] = {}
+    for i, lesson in enumerate(lessons):
+        if lesson is None:
+            by_action[f"none by {steps}"].append(i)
+            by_when["never"].append(i)
+            continue
+        by_action[names[lesson.action]].append(i)
+        by_place[lesson.led_to].append(i)
+        by_when[f"by {early}" if lesson.tick <= early else f"after {early}"].append(i)
+        if lesson.tick <= early:
+            kind = "turn" if lesson.action in (2, 3) else names[lesson.action]
+            key = f"{kind} -> {lesson.led_to.split(' (')[0]}"
+            by_both.setdefault(key, []).append(i)
+    for title, groups in (
+        ("the first lesson's action", by_action),
+        ("where it led", by_place),
+        ("when it came", by_when),
+        (f"the lessons by {early}: the action (turns together) -> where it led",
+         dict(sorted(by_both.items()))),
+    ):  # fmt: skip
+        print("\n".join(group_lines(title, groups, diffs, ref_goals, early, steps)))
+    if args.by_exit:
+        print("\n".join(by_exit_lines(specs, ref, alt, args.condition, early, steps)))
+    print(f"\nP(. | 81) right after the first lesson ({', '.join(names)}), median, on the "
+          "first, by its action:")  # fmt: skip
+    for a, name in enumerate(names):
+        ps = [lesson.p_81 for lesson in lessons if lesson is not None and lesson.action == a]
+        if ps:
+            cells = " ".join(f"{statistics.median(col):.2f}" for col in zip(*ps, strict=True))
+            print(f"  {name:>10} ({len(ps):3d} runs): {cells}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
