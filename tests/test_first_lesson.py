@@ -57,7 +57,7 @@ def test_until_its_first_lesson_a_run_is_the_same_run_under_both_and_then_81_dif
     assert any(not np.array_equal(a, b) for a, b in ends_81)
 
 
-def test_deaf_to_every_kind_of_lesson_is_deaf_to_every_goal_and_one_kind_undoes_only_its_own() -> None:
+def test_deaf_to_every_lesson_is_deaf_to_every_goal_and_one_kind_undoes_only_its_own() -> None:
     config, specs = _specs()
     alt, alt_route = first_lesson.run("81:goals", specs, config)
     every, every_hooks = first_lesson.run_exit_deaf(frozenset(range(4)), specs)
