@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "benchmarks"))
@@ -94,3 +95,39 @@ def test_the_command_prints_its_groups_and_the_pairing_check() -> None:
         cwd=ROOT / "tests" / "benchmarks", capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert bad.returncode != 0 and "give a deaf condition" in bad.stderr
+
+
+def test_the_purity_of_lessons_by_state_and_the_random_deals_that_keep_the_kinds() -> None:
+    # run 1: state 81 got two forward lessons and a turn, a parted state 200 two reverses
+    run_1 = [(81, 0, 100), (81, 0, 2500), (81, 1, 2600), (200, 2, 3000), (200, 2, 3100)]
+    run_2 = [(81, 1, 500)]  # one lesson only: no state with two, it does not count
+    seen, n = first_lesson.purity([run_1, run_2])
+    assert n == 5 and seen == (2 + 2) / 5
+    assert first_lesson.purity([[(81, 0, 1), (82, 1, 2)]]) == (pytest.approx(float("nan"),
+                                                                nan_ok=True), 0)  # fmt: skip
+    rng = np.random.default_rng(0)
+    for block in (None, 2000):
+        dealt = first_lesson.deal(run_1, rng, block)
+        assert [(s, t) for s, _, t in dealt] == [(s, t) for s, _, t in run_1]
+        assert sorted(k for _, k, _ in dealt) == sorted(k for _, k, _ in run_1)
+    # within 2000-tick blocks the first lesson (block 0) keeps its kind, and so do the
+    # kinds of blocks 1 (ticks 2500-3100: forward, reverse, turn, turn) as a multiset
+    for _ in range(20):
+        dealt = first_lesson.deal(run_1, rng, 2000)
+        assert dealt[0][1] == 0
+        assert sorted(k for _, k, _ in dealt[1:]) == [0, 1, 2, 2]
+
+
+def test_under_partition_the_lessons_are_read_in_81_and_the_states_parted_from_it() -> None:
+    config = with_overrides(Config(), {"sim.arena": "open"})
+    specs = make_specs(ExperimentSpec(runs=3, steps=4000, seed=0, config=config,
+                                      methods=("partition",)))  # fmt: skip
+    _, route = first_lesson.run("none", specs, config)
+    assert any(route.exit_states)
+    for i, record in enumerate(route.records):
+        assert len(route.exit_states[i]) == len(record.goals)
+        parent = route.agents[i]._part.parent
+        for g, state in zip(record.goals, route.exit_states[i], strict=True):
+            # a goal through 81 was left from 81 or a state parted from it, and only then
+            assert (g.exit_81 is None) == (state < 0)
+            assert state < 0 or parent[state] == 81

@@ -23,6 +23,16 @@ conditions keep state 81 deaf to the goals whose episode left 81 last by forward
 (either), or by a reverse, and learning from every other goal and every penalty as it is.
 Each is paired with ``none`` and with ``--condition``.
 
+With ``--method partition`` the runs are PS with the State Partition Method, and "state 81"
+is base state 81 with every state parted from it: a lesson is the rule that left one of them
+last, and the conditions undo the credit in all of their rows.  The script then also reads
+whether the parted states *separate* the kinds of lesson (forward, a turn, a reverse): for each
+run, the lessons are grouped by the learner state they were taken in, and the share of each
+state's lessons that are of its most common kind (weighted by lessons, over the states with
+two or more) is set against the same share with the run's lessons dealt to its states at
+random, as many to each (``--shuffles`` times, seeded): the share of those at or above the
+runs' own is the permutation test's p.
+
 Nothing here is a default or a proposal: it reads what PS does.  From ``tests/benchmarks``:
 
     ../../.venv/bin/python first_lesson.py --runs 160 --steps 20000 --early 5000 --by-exit
@@ -84,21 +94,51 @@ class Lesson:
     led_to: str
     """Where that action led (:data:`route_decided.EXIT_KINDS`)."""
     p_81: tuple[float, ...]
-    """Eq. 1's P(. | 81) right after that goal's credit."""
+    """Eq. 1's P(. | 81) right after that goal's credit (in base state 81)."""
+    state: int = NOTHING_NEAR_DARK
+    """The learner state of that last tick: 81, or a state parted from it (partition)."""
 
 
 EXIT_GROUPS = {"forward": frozenset({0}), "a turn": frozenset({2, 3}), "a reverse": frozenset({1})}
 """The lessons of ``--by-exit``: the action(s) by which a goal's episode left state 81 last."""
 
 
-class ExitDeafHooks(RouteHooks):
+class LessonHooks(RouteHooks):
+    """:class:`RouteHooks` that also note, for every goal, the learner state of the robot's
+    last tick in state 81 (81 itself, or with partition a state parted from it; -1 if the
+    episode never was there)."""
+
+    def __init__(self) -> None:
+        super().__init__(ROUTE_81)
+        self.exit_states: list[list[int]] = []
+        self._state_81: list[int] = []
+
+    def start(self, agents: Sequence[Any]) -> None:
+        super().start(agents)
+        self.exit_states = [[] for _ in agents]
+        self._state_81 = [-1] * len(agents)
+
+    def before_tick(self, k: int) -> None:
+        super().before_tick(k)
+        for i, agent in enumerate(self.agents):
+            if agent._cur_base < 0:
+                self._state_81[i] = -1  # a new episode
+            elif agent._cur_base == NOTHING_NEAR_DARK:
+                self._state_81[i] = agent._cur_state
+
+    def after_goal(self, robot: int, k: int) -> None:
+        super().after_goal(robot, k)
+        self.exit_states[robot].append(self._state_81[robot])
+
+
+class ExitDeafHooks(LessonHooks):
     """:class:`RouteHooks` that also undo, in base state 81's row, the credit of every goal
     whose episode left 81 last by one of ``actions`` (the lessons of that kind); every other
     goal's credit and every penalty's is kept.  The exit is read as ``RouteHooks`` reads it
     (``before_tick`` has seen the goal's action when the learner credits the goal)."""
 
     def __init__(self, actions: frozenset[int]) -> None:
-        super().__init__(ROUTE_81)
+        super().__init__()
         self.actions = actions
         self.undone: list[int] = []
         """Per robot, the goals whose credit to 81 was undone."""
@@ -111,14 +151,18 @@ class ExitDeafHooks(RouteHooks):
             ps.credit = self._wrap(i, ps, ps.credit)
 
     def _wrap(self, robot: int, ps: Any, credit: Any) -> Any:
+        part = self.agents[robot]._part
+
         def deaf_credit(reward: float) -> None:
             left = self._exit_81[robot]
             if reward <= 0 or left is None or left[0] not in self.actions:
                 credit(reward)
                 return
-            kept = ps._w[NOTHING_NEAR_DARK].copy()
+            # base 81 and every state parted from it
+            rows = [s for s in range(part.n_states) if part.parent[s] == NOTHING_NEAR_DARK]
+            kept = ps._w[rows].copy()
             credit(reward)
-            ps._w[NOTHING_NEAR_DARK] = kept
+            ps._w[rows] = kept
             self.undone[robot] += 1
 
         return deaf_credit
@@ -133,17 +177,19 @@ def run_exit_deaf(
     return results, hooks
 
 
-def first_lesson(route: RouteHooks, robot: int) -> Lesson | None:
-    for g in route.records[robot].goals:
+def first_lesson(route: LessonHooks, robot: int) -> Lesson | None:
+    for g, state in zip(route.records[robot].goals, route.exit_states[robot], strict=True):
         if g.exit_81 is not None:
-            return Lesson(g.tick, g.exit_81[0], exit_kind(g.exit_81[1]), tuple(g.p_route))
+            return Lesson(g.tick, g.exit_81[0], exit_kind(g.exit_81[1]), tuple(g.p_route), state)
     return None
 
 
-def run(condition: str, specs: Sequence[Any], config: Config) -> tuple[list[RunResult], RouteHooks]:
+def run(
+    condition: str, specs: Sequence[Any], config: Config
+) -> tuple[list[RunResult], LessonHooks]:
     ablation = AblationHooks(parse_condition(condition), config.reward.obstacle_penalty,
                              config.reward.turn_penalty)  # fmt: skip
-    route = RouteHooks(ROUTE_81)
+    route = LessonHooks()
     results = batched.run_batch(specs, hooks=BothHooks(ablation, route))
     route.finish()
     return results, route
@@ -155,6 +201,88 @@ def mean_ci(xs: Sequence[float]) -> str:
         return f"{xs[0]:+.2f} (1 run)" if xs else "-"
     a = np.asarray(xs, dtype=float)
     return f"{a.mean():+.2f} +- {float(ci_half_width(a)):.2f}"
+
+
+KINDS = ("forward", "a turn", "a reverse")
+
+
+def lesson_kind(action: int) -> int:
+    """The index in :data:`KINDS` of a lesson's action."""
+    return 0 if action == 0 else 2 if action == 1 else 1
+
+
+BLOCK_TICKS = 2000
+"""The time-matched deal shuffles the kinds only among a run's lessons of one such block."""
+
+
+def run_lessons(route: LessonHooks, robot: int) -> list[tuple[int, int, int]]:
+    """A run's lessons in 81: (the learner state it was taken in, its :func:`lesson_kind`,
+    the goal's tick)."""
+    return [(state, lesson_kind(g.exit_81[0]), g.tick)
+            for g, state in zip(route.records[robot].goals, route.exit_states[robot], strict=True)
+            if g.exit_81 is not None]  # fmt: skip
+
+
+def deal(lessons: Sequence[tuple[int, int, int]], rng: np.random.Generator,
+         block: int | None) -> list[tuple[int, int, int]]:  # fmt: skip
+    """The lessons with their kinds dealt at random among them, as many of each kind; with
+    ``block``, only among the lessons of one ``block``-tick stretch of the run (so a drift of
+    the kinds over the run, which later-parted states would see, is kept)."""
+    groups: dict[int, list[int]] = {}
+    for j, (_, _, tick) in enumerate(lessons):
+        groups.setdefault(0 if block is None else tick // block, []).append(j)
+    kinds = [k for _, k, _ in lessons]
+    for members in groups.values():
+        mixed = [kinds[j] for j in members]
+        rng.shuffle(mixed)
+        for j, k in zip(members, mixed, strict=True):
+            kinds[j] = k
+    return [(s, k, t) for (s, _, t), k in zip(lessons, kinds, strict=True)]
+
+
+def purity(runs: Sequence[Sequence[tuple[int, int, int]]]) -> tuple[float, int]:
+    """The share of the lessons that are of their state's most common kind, over the states
+    (run by run) with two lessons or more, and how many lessons that is."""
+    top = total = 0
+    for lessons in runs:
+        by_state: dict[int, list[int]] = {}
+        for state, kind, _ in lessons:
+            by_state.setdefault(state, []).append(kind)
+        for kinds in by_state.values():
+            if len(kinds) >= 2:
+                top += max(kinds.count(k) for k in range(len(KINDS)))
+                total += len(kinds)
+    return (top / total if total else float("nan")), total
+
+
+def purity_lines(route: LessonHooks, shuffles: int, seed: int) -> list[str]:
+    """Whether the learner states of 81 separate the kinds of lesson: :func:`purity` against
+    the run's lessons dealt to its states at random, as many to each (a permutation test)."""
+    runs = [run_lessons(route, i) for i in range(len(route.records))]
+    seen, n = purity(runs)
+    states = [len({s for s, _, _ in lessons}) for lessons in runs if lessons]
+    parted = sum(s != NOTHING_NEAR_DARK for lessons in runs for s, _, _ in lessons)
+    lessons_all = sum(len(lessons) for lessons in runs)
+    lines = [f"\nthe lessons by the learner state they were taken in: {lessons_all} lessons, "
+             f"{parted} of them in states parted from 81; learner states with a lesson, a run: "
+             f"median {statistics.median(states) if states else 0:.0f}, "
+             f"max {max(states) if states else 0}"]  # fmt: skip
+    if not n:
+        lines.append("  no learner state got two lessons or more: nothing to compare")
+        return lines
+    lines.append(f"  the share of a state's lessons of its most common kind, over the {n} lessons "
+                 f"in states with 2 or more: {seen:.3f}")  # fmt: skip
+    rng = np.random.default_rng(seed)
+    for label, block in (
+        ("over the run", None),
+        (f"within {BLOCK_TICKS}-tick blocks", BLOCK_TICKS),
+    ):
+        dealt = [purity([deal(lessons, rng, block) for lessons in runs])[0]
+                 for _ in range(shuffles)]  # fmt: skip
+        p = (1 + sum(d >= seen - 1e-12 for d in dealt)) / (1 + shuffles)
+        lines.append(f"  the kinds dealt at random {label} ({shuffles} times): mean "
+                     f"{statistics.mean(dealt):.3f}; p = {p:.3f}")  # fmt: skip
+    return lines
 
 
 def group_lines(
@@ -211,6 +339,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="also read the goals at this step (a multiple of 1000)")  # fmt: skip
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--condition", default="81:goals", metavar="STATES:KIND")
+    parser.add_argument("--method", default="profit_sharing",
+                        choices=("profit_sharing", "partition"))  # fmt: skip
+    parser.add_argument("--shuffles", type=int, default=1000,
+                        help="with partition: the permutation test's random deals")  # fmt: skip
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
     parser.add_argument("--by-exit", action="store_true",
                         help="also keep 81 deaf to one kind of lesson at a time")  # fmt: skip
@@ -220,12 +352,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.early % 1000 or not 0 < args.early <= args.steps:
         parser.error(f"--early {args.early}: a multiple of 1000 in 1000..--steps")
     condition = parse_condition(args.condition)
+    if not 1 <= args.shuffles <= 100_000:
+        parser.error(f"--shuffles {args.shuffles}: 1..100000")
     if condition.kind is None:
         parser.error("--condition: give a deaf condition, not 'none' (the first is 'none')")
     sets = dict(s.split("=", 1) for s in args.set)
     config = with_overrides(Config(), {"sim.arena": args.arena, **sets})
     specs = make_specs(ExperimentSpec(runs=args.runs, steps=args.steps, seed=args.seed,
-                                      config=config, methods=("profit_sharing",)))  # fmt: skip
+                                      config=config, methods=(args.method,)))  # fmt: skip
     t0 = time.perf_counter()
     ref, ref_route = run("none", specs, config)
     alt, _ = run(args.condition, specs, config)
@@ -237,7 +371,7 @@ def main(argv: list[str] | None = None) -> int:
         [float(b.goals - a.goals) for a, b in zip(ref, alt, strict=True)],
     )
     ref_goals = [float(r.goals) for r in ref]
-    print(f"# profit_sharing, arena {args.arena}, {args.runs} x {steps} steps, seed {args.seed}, "
+    print(f"# {args.method}, arena {args.arena}, {args.runs} x {steps} steps, seed {args.seed}, "
           f"'{args.condition}' against 'none', sets {sets or 'none'} ({cpu_model()}, "
           f"{seconds:.0f} s)")  # fmt: skip
     print(f"all runs: paired difference in goals at {early} {mean_ci(diffs[0])}, at {steps} "
@@ -283,6 +417,8 @@ def main(argv: list[str] | None = None) -> int:
          dict(sorted(by_both.items()))),
     ):  # fmt: skip
         print("\n".join(group_lines(title, groups, diffs, ref_goals, early, steps)))
+    if args.method == "partition":
+        print("\n".join(purity_lines(ref_route, args.shuffles, args.seed)))
     if args.by_exit:
         print("\n".join(by_exit_lines(specs, ref, alt, args.condition, early, steps)))
     print(f"\nP(. | 81) right after the first lesson ({', '.join(names)}), median, on the "

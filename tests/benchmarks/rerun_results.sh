@@ -453,8 +453,8 @@ if [[ -z $only || section_19 == *$only* ]]; then
     # section 19, under today's defaults: whether a run's first lesson in state 81 sets what the
     # goals' credit there costs (160 runs, seed 0 and fresh seed 2), each kind of lesson undone
     # by intervention (--by-exit: fresh seeds 3 and 4 in the default room, seed 3 in three
-    # family rooms), and what PS learns in family-020 beyond state 0, state by state (80 runs,
-    # seeds 0 and 1; about 45 minutes in all)
+    # family rooms; with partition, seed 5), and what PS learns in family-020 beyond state 0,
+    # state by state (80 runs, seeds 0 and 1; about an hour in all)
     echo "== $R/first_lesson/" >&2
     mkdir -p $R/first_lesson
     (cd tests/benchmarks && FL="../../.venv/bin/python first_lesson.py --runs 160" &&
@@ -462,6 +462,10 @@ if [[ -z $only || section_19 == *$only* ]]; then
         $FL --seed 2 > ../../$R/first_lesson/default_81_goals_160_runs_seed_2.txt &&
         $FL --seed 3 --by-exit > ../../$R/first_lesson/by_exit_default_seed_3.txt &&
         $FL --seed 4 --by-exit > ../../$R/first_lesson/by_exit_default_seed_4.txt &&
+        # 19.4: with the State Partition Method, and PS on the same seeds
+        $FL --seed 5 --by-exit --method partition \
+            > ../../$R/first_lesson/by_exit_default_partition_seed_5.txt &&
+        $FL --seed 5 --by-exit > ../../$R/first_lesson/by_exit_default_seed_5.txt &&
         for N in 000 006 020; do
             $FL --seed 3 --by-exit --arena ../../$R/room_family_place_12/rooms/family-$N.toml \
                 > ../../$R/first_lesson/by_exit_family-${N}_seed_3.txt || exit 1
