@@ -1,6 +1,6 @@
 """Whether a run's first lesson in state 81 sets what the goals' credit there costs, run by run.
 
-Section 18.4 of ``docs/results/README.md`` found that state 81 (nothing near, the lamp not
+Section 18.5 of ``docs/results/README.md`` found that state 81 (nothing near, the lamp not
 ahead) kept deaf to the goals' credit gives On-line PS more goals at 5000 steps (+0.42 +- 0.28
 over 160 runs), while by then most goals leave 81 by forward into something near, the lesson
 worth having (section 15.2).  A goal teaches 81 the rule that left it last (section 15.1).
@@ -29,9 +29,11 @@ last, and the conditions undo the credit in all of their rows.  The script then 
 whether the parted states *separate* the kinds of lesson (forward, a turn, a reverse): for each
 run, the lessons are grouped by the learner state they were taken in, and the share of each
 state's lessons that are of its most common kind (weighted by lessons, over the states with
-two or more) is set against the same share with the run's lessons dealt to its states at
-random, as many to each (``--shuffles`` times, seeded): the share of those at or above the
-runs' own is the permutation test's p.
+two or more) is set against the same share with the kinds dealt to the run's lessons at
+random, as many of each (``--shuffles`` times, seeded): over the whole run, and again only
+within each :data:`BLOCK_TICKS` stretch of it, since a state parted late gets only late
+lessons and would look purer from a drift of the kinds over the run alone.  The share of the
+deals at or above the runs' own is the permutation test's p.
 
 Nothing here is a default or a proposal: it reads what PS does.  From ``tests/benchmarks``:
 
