@@ -17,6 +17,7 @@ import first_lesson  # noqa: E402
 from credit_ablation import goals_at  # noqa: E402
 
 from khepera_rt.config import Config, with_overrides  # noqa: E402
+from khepera_rt.experiment import batched  # noqa: E402
 from khepera_rt.experiment.run import ExperimentSpec, make_specs  # noqa: E402
 
 RUNS, STEPS = 4, 4000
@@ -58,6 +59,30 @@ def test_until_its_first_lesson_a_run_is_the_same_run_under_both_and_then_81_dif
     assert any(not np.array_equal(a, b) for a, b in ends_81)
 
 
+class Snapshot81(first_lesson.ExitDeafHooks):
+    """Also keep, before every tick, each robot's weights; at a goal, note whether the goal
+    changed the rows of 81 and of the states parted from it, and its exit's kind."""
+
+    def start(self, agents):  # type: ignore[no-untyped-def]
+        super().start(agents)
+        self.before = [np.array(a.weights) for a in agents]
+        self.seen: list[tuple[int, bool]] = []  # (exit action or -2 for none, rows changed)
+
+    def before_tick(self, k: int) -> None:
+        super().before_tick(k)
+        self.before = [np.array(a.weights) for a in self.agents]
+
+    def after_goal(self, robot: int, k: int) -> None:
+        super().after_goal(robot, k)
+        agent = self.agents[robot]
+        rows = [s for s, b in enumerate(agent.parent) if b == 81]
+        old = self.before[robot]
+        now = np.array(agent.weights)
+        changed = not np.array_equal(now[rows], old[rows])
+        left = self.records[robot].goals[-1].exit_81
+        self.seen.append((-2 if left is None else left[0], changed))
+
+
 def test_deaf_to_every_lesson_is_deaf_to_every_goal_and_one_kind_undoes_only_its_own() -> None:
     config, specs = _specs()
     alt, alt_route = first_lesson.run("81:goals", specs, config)
@@ -68,13 +93,16 @@ def test_deaf_to_every_lesson_is_deaf_to_every_goal_and_one_kind_undoes_only_its
     for i in range(RUNS):
         assert np.array_equal(every_hooks.records[i].w_end[81], alt_route.records[i].w_end[81])
     assert sum(every_hooks.undone) > 0
-    _, turn_hooks = first_lesson.run_exit_deaf(first_lesson.EXIT_GROUPS["a turn"], specs)
-    for i in range(RUNS):
-        # exactly the goals whose episode left 81 last by a turn were undone
-        turned = [g for g in turn_hooks.records[i].goals
-                  if g.exit_81 is not None and g.exit_81[0] in (2, 3)]  # fmt: skip
-        assert turn_hooks.undone[i] == len(turned)
-    assert sum(turn_hooks.undone) > 0
+    # one kind: at each goal, 81's rows stay as they were exactly when it left 81 by a turn,
+    # and take the goal's credit when it left by forward or a reverse
+    hooks = Snapshot81(first_lesson.EXIT_GROUPS["a turn"])
+    batched.run_batch(specs, hooks=hooks)
+    turned = [changed for action, changed in hooks.seen if action in (2, 3)]
+    kept = [changed for action, changed in hooks.seen if action in (0, 1)]
+    never = [changed for action, changed in hooks.seen if action == -2]
+    assert turned and kept, "the runs need goals of both kinds"
+    assert not any(turned) and all(kept) and not any(never)
+    assert sum(hooks.undone) == len(turned)
 
 
 def test_the_command_prints_its_groups_and_the_pairing_check() -> None:
@@ -111,23 +139,91 @@ def test_the_purity_of_lessons_by_state_and_the_random_deals_that_keep_the_kinds
         assert [(s, t) for s, _, t in dealt] == [(s, t) for s, _, t in run_1]
         assert sorted(k for _, k, _ in dealt) == sorted(k for _, k, _ in run_1)
     # within 2000-tick blocks the first lesson (block 0) keeps its kind, and so do the
-    # kinds of blocks 1 (ticks 2500-3100: forward, reverse, turn, turn) as a multiset
+    # kinds of block 1 (ticks 2500-3100: forward, a turn, a reverse, a reverse) as a multiset
     for _ in range(20):
         dealt = first_lesson.deal(run_1, rng, 2000)
         assert dealt[0][1] == 0
         assert sorted(k for _, k, _ in dealt[1:]) == [0, 1, 2, 2]
+    # and the kinds are really dealt: over the run, some deal moves the first lesson's kind
+    assert any(first_lesson.deal(run_1, rng, None)[0][1] != 0 for _ in range(50))
 
 
-def test_under_partition_the_lessons_are_read_in_81_and_the_states_parted_from_it() -> None:
-    config = with_overrides(Config(), {"sim.arena": "open"})
-    specs = make_specs(ExperimentSpec(runs=3, steps=4000, seed=0, config=config,
+def test_the_permutation_test_tells_separated_lessons_from_mixed_ones() -> None:
+    # state 81 gets only forward lessons and state 200 only turns, interleaved in time, so
+    # neither a drift over the run nor the stretches can make that up
+    separated = [[(81 if j % 2 else 200, j % 2, 100 * j) for j in range(40)] for _ in range(3)]
+    seen, n, tests = first_lesson.purity_test(separated, 200, 0)
+    assert (seen, n) == (1.0, 120)
+    assert [label for label, _, _ in tests] == ["over the run", "within 2000-tick blocks"]
+    for _, mean, p in tests:
+        assert mean < 0.8 and p == 1 / 201  # no deal is as pure
+    # the same kinds with the states alternating in pairs, so that states and kinds are
+    # independent: the runs' own purity is what a deal gives, and p is not small
+    mixed = [[(81 if (j // 2) % 2 else 200, j % 2, 100 * j) for j in range(40)] for _ in range(3)]
+    seen, _, tests = first_lesson.purity_test(mixed, 200, 0)
+    assert seen == 0.5
+    for _, _, p in tests:
+        assert p > 0.5
+
+
+class CreditAtGoal(first_lesson.LessonHooks):
+    """Also keep each robot's weights before every tick, and at each goal the learner state
+    and action of the largest credit the goal gave a rule of 81 or a state parted from it."""
+
+    def start(self, agents):  # type: ignore[no-untyped-def]
+        super().start(agents)
+        self.before = [np.array(a.weights) for a in agents]
+        self.top: list[list[tuple[int, int] | None]] = [[] for _ in agents]
+        self.last_in_81 = [-1] * len(agents)  # the learner state of the last tick in 81
+        self.moved = 0  # lessons noted in a state parted on the step that left 81
+
+    def before_tick(self, k: int) -> None:
+        super().before_tick(k)
+        self.before = [np.array(a.weights) for a in self.agents]
+        for i, agent in enumerate(self.agents):
+            if agent._cur_base < 0:
+                self.last_in_81[i] = -1
+            elif agent._cur_base == 81:
+                self.last_in_81[i] = agent._cur_state
+
+    def after_goal(self, robot: int, k: int) -> None:
+        super().after_goal(robot, k)
+        agent = self.agents[robot]
+        rows = [s for s, b in enumerate(agent.parent) if b == 81]
+        now = np.array(agent.weights)
+        old = np.zeros_like(now)
+        old[: len(self.before[robot])] = self.before[robot]
+        gain = now[rows] - old[rows]
+        self.moved += 0 <= self.last_in_81[robot] != self.exit_states[robot][-1]
+        if gain.max() <= 0:
+            self.top[robot].append(None)
+        else:
+            j, a = np.unravel_index(int(np.argmax(gain)), gain.shape)
+            self.top[robot].append((rows[int(j)], int(a)))
+
+
+def test_under_partition_a_lesson_is_noted_in_the_state_its_goal_credited() -> None:
+    # partitions made frequent (no visits needed, a small vigilance), so that the step that
+    # leaves 81 sometimes parts the state it left and the exit's rule moves to the new state
+    config = with_overrides(Config(), {"sim.arena": "default", "learner.min_visits": 0,
+                                       "learner.vigilance": 0.5})  # fmt: skip
+    specs = make_specs(ExperimentSpec(runs=4, steps=6000, seed=0, config=config,
                                       methods=("partition",)))  # fmt: skip
-    _, route = first_lesson.run("none", specs, config)
-    assert any(route.exit_states)
-    for i, record in enumerate(route.records):
-        assert len(route.exit_states[i]) == len(record.goals)
-        parent = route.agents[i]._part.parent
-        for g, state in zip(record.goals, route.exit_states[i], strict=True):
+    hooks = CreditAtGoal()
+    batched.run_batch(specs, hooks=hooks)
+    lessons = parted = 0
+    for i, record in enumerate(hooks.records):
+        assert len(hooks.exit_states[i]) == len(record.goals) == len(hooks.top[i])
+        for g, state, top in zip(record.goals, hooks.exit_states[i], hooks.top[i], strict=True):
             # a goal through 81 was left from 81 or a state parted from it, and only then
             assert (g.exit_81 is None) == (state < 0)
-            assert state < 0 or parent[state] == 81
+            if g.exit_81 is None:
+                assert top is None
+                continue
+            # the replacing trace credits the rule last taken most: the noted state's, for
+            # the exit's action (after a partition on the step that left 81, the new state's)
+            assert top == (state, g.exit_81[0])
+            lessons += 1
+            parted += state != 81
+    assert lessons > 0 and parted > 0
+    assert hooks.moved > 0, "no step that left 81 parted the state it left"

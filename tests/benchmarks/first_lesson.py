@@ -106,27 +106,42 @@ EXIT_GROUPS = {"forward": frozenset({0}), "a turn": frozenset({2, 3}), "a revers
 
 
 class LessonHooks(RouteHooks):
-    """:class:`RouteHooks` that also note, for every goal, the learner state of the robot's
-    last tick in state 81 (81 itself, or with partition a state parted from it; -1 if the
-    episode never was there)."""
+    """:class:`RouteHooks` that also note, for every goal, the learner state whose rule the
+    robot's last tick in state 81 was (81 itself, or with partition a state parted from it; -1
+    if the episode never was there).
+
+    With partition the step that leaves 81 may part the state just left: the rule just taken
+    there then becomes the new state's, trace entry and all (``ProfitSharing.relabel``), so a
+    later goal credits it in the new state, and that is the state noted."""
 
     def __init__(self) -> None:
         super().__init__(ROUTE_81)
         self.exit_states: list[list[int]] = []
         self._state_81: list[int] = []
+        self._was_81: list[bool] = []
+        self._n_states: list[int] = []
 
     def start(self, agents: Sequence[Any]) -> None:
         super().start(agents)
         self.exit_states = [[] for _ in agents]
         self._state_81 = [-1] * len(agents)
+        self._was_81 = [False] * len(agents)
+        self._n_states = [agent.n_states for agent in agents]
 
     def before_tick(self, k: int) -> None:
         super().before_tick(k)
         for i, agent in enumerate(self.agents):
-            if agent._cur_base < 0:
+            base, n = agent._cur_base, agent.n_states
+            if base < 0:
                 self._state_81[i] = -1  # a new episode
-            elif agent._cur_base == NOTHING_NEAR_DARK:
+            elif base == NOTHING_NEAR_DARK:
                 self._state_81[i] = agent._cur_state
+            elif (self._was_81[i] and n > self._n_states[i]
+                  and agent.parent[n - 1] == NOTHING_NEAR_DARK):  # fmt: skip
+                # the step that left 81 parted the state it left: its rule is the new state's
+                self._state_81[i] = n - 1
+            self._was_81[i] = base == NOTHING_NEAR_DARK
+            self._n_states[i] = n
 
     def after_goal(self, robot: int, k: int) -> None:
         super().after_goal(robot, k)
@@ -134,10 +149,12 @@ class LessonHooks(RouteHooks):
 
 
 class ExitDeafHooks(LessonHooks):
-    """:class:`RouteHooks` that also undo, in base state 81's row, the credit of every goal
-    whose episode left 81 last by one of ``actions`` (the lessons of that kind); every other
-    goal's credit and every penalty's is kept.  The exit is read as ``RouteHooks`` reads it
-    (``before_tick`` has seen the goal's action when the learner credits the goal)."""
+    """:class:`LessonHooks` that also undo, in the rows of base state 81 and of every state
+    parted from it, the credit of every goal whose episode left 81 last by one of ``actions``
+    (the lessons of that kind); every other goal's credit and every penalty's is kept.  The
+    exit is read as ``RouteHooks`` reads it (``before_tick`` has seen the goal's action when the
+    learner credits the goal).  A last tick in 81 whose action is unknown (-1: the tick after
+    a lost one) is no kind's, and its goal is never undone."""
 
     def __init__(self, actions: frozenset[int]) -> None:
         super().__init__()
@@ -197,6 +214,14 @@ def run(
     return results, route
 
 
+def total_at(result: RunResult, step: int) -> float:
+    """The run's total reward at ``step`` (its counters every 1000 steps), or at its end."""
+    for row in result.at:
+        if int(row["step"]) == step:
+            return float(row["total_reward"])
+    return float(result.total_reward)
+
+
 def mean_ci(xs: Sequence[float]) -> str:
     """Mean with its sign +- the 95 % t half-width ('-' for fewer than 2)."""
     if len(xs) < 2:
@@ -206,11 +231,19 @@ def mean_ci(xs: Sequence[float]) -> str:
 
 
 KINDS = ("forward", "a turn", "a reverse")
+UNKNOWN = "unknown (a lost tick)"
+"""A lesson whose action is -1: the robot's last tick in 81 followed a lost tick."""
 
 
 def lesson_kind(action: int) -> int:
-    """The index in :data:`KINDS` of a lesson's action."""
+    """The index in :data:`KINDS` of a lesson's action (-1 for an unknown action)."""
+    if action < 0:
+        return -1
     return 0 if action == 0 else 2 if action == 1 else 1
+
+
+def action_name(action: int) -> str:
+    return ACTION_NAMES[action] if action >= 0 else UNKNOWN
 
 
 BLOCK_TICKS = 2000
@@ -218,11 +251,11 @@ BLOCK_TICKS = 2000
 
 
 def run_lessons(route: LessonHooks, robot: int) -> list[tuple[int, int, int]]:
-    """A run's lessons in 81: (the learner state it was taken in, its :func:`lesson_kind`,
-    the goal's tick)."""
+    """A run's lessons in 81 of a known kind: (the learner state it was taken in, its
+    :func:`lesson_kind`, the goal's tick)."""
     return [(state, lesson_kind(g.exit_81[0]), g.tick)
             for g, state in zip(route.records[robot].goals, route.exit_states[robot], strict=True)
-            if g.exit_81 is not None]  # fmt: skip
+            if g.exit_81 is not None and g.exit_81[0] >= 0]  # fmt: skip
 
 
 def deal(lessons: Sequence[tuple[int, int, int]], rng: np.random.Generator,
@@ -274,7 +307,21 @@ def purity_lines(route: LessonHooks, shuffles: int, seed: int) -> list[str]:
         return lines
     lines.append(f"  the share of a state's lessons of its most common kind, over the {n} lessons "
                  f"in states with 2 or more: {seen:.3f}")  # fmt: skip
+    for label, mean, p in purity_test(runs, shuffles, seed)[2]:
+        lines.append(f"  the kinds dealt at random {label} ({shuffles} times): mean "
+                     f"{mean:.3f}; p = {p:.3f}")  # fmt: skip
+    return lines
+
+
+def purity_test(
+    runs: Sequence[Sequence[tuple[int, int, int]]], shuffles: int, seed: int
+) -> tuple[float, int, list[tuple[str, float, float]]]:
+    """:func:`purity` of ``runs``, and for each way of dealing the kinds at random (over the
+    run; within :data:`BLOCK_TICKS` stretches) the deals' mean purity and the one-sided p, the
+    share of deals at or above it (counting the runs' own, so p >= 1 / (1 + shuffles))."""
+    seen, n = purity(runs)
     rng = np.random.default_rng(seed)
+    out = []
     for label, block in (
         ("over the run", None),
         (f"within {BLOCK_TICKS}-tick blocks", BLOCK_TICKS),
@@ -282,9 +329,8 @@ def purity_lines(route: LessonHooks, shuffles: int, seed: int) -> list[str]:
         dealt = [purity([deal(lessons, rng, block) for lessons in runs])[0]
                  for _ in range(shuffles)]  # fmt: skip
         p = (1 + sum(d >= seen - 1e-12 for d in dealt)) / (1 + shuffles)
-        lines.append(f"  the kinds dealt at random {label} ({shuffles} times): mean "
-                     f"{statistics.mean(dealt):.3f}; p = {p:.3f}")  # fmt: skip
-    return lines
+        out.append((label, statistics.mean(dealt), p))
+    return seen, n, out
 
 
 def group_lines(
@@ -360,6 +406,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--condition: give a deaf condition, not 'none' (the first is 'none')")
     sets = dict(s.split("=", 1) for s in args.set)
     config = with_overrides(Config(), {"sim.arena": args.arena, **sets})
+    if not config.learner.reset_trace_on_goal and config.learner.trace_cut == "goal":
+        # an earlier episode's trace would carry credit to 81 into a goal that never went
+        # there: the pairing, and which goal is whose lesson, would no longer hold
+        parser.error("the reading needs the trace cleared at a goal: learner.reset_trace_on_goal "
+                     "is false and learner.trace_cut is 'goal'")  # fmt: skip
     specs = make_specs(ExperimentSpec(runs=args.runs, steps=args.steps, seed=args.seed,
                                       config=config, methods=(args.method,)))  # fmt: skip
     t0 = time.perf_counter()
@@ -382,20 +433,27 @@ def main(argv: list[str] | None = None) -> int:
     checks = []
     for stop in range(1000, steps + 1, 1000):
         later = [i for i, lesson in enumerate(lessons) if lesson is None or lesson.tick > stop]
-        same = sum(goals_at(ref[i], stop) == goals_at(alt[i], stop) for i in later)
+        same = sum(goals_at(ref[i], stop) == goals_at(alt[i], stop)
+                   and total_at(ref[i], stop) == total_at(alt[i], stop) for i in later)  # fmt: skip
         checks.append((stop, same, len(later)))
     broken = [c for c in checks if c[1] != c[2]]
     shown = ", ".join(f"{s}: {a} of {b}" for s, a, b in checks[:5])
     verdict = "it holds at every S" if not broken else f"BROKEN at {broken[0][0]}"
     print("the pairing: runs whose first lesson came after step S (or never) with the same goals "
-          f"at S under both: {shown}{' ...' if len(checks) > 5 else ''}; {verdict}")  # fmt: skip
+          f"and total reward at S under both: {shown}{' ...' if len(checks) > 5 else ''}; "
+          f"{verdict}")  # fmt: skip
+    unknown = sum(g.exit_81 is not None and g.exit_81[0] < 0
+                  for r in ref_route.records for g in r.goals)  # fmt: skip
+    if unknown:
+        print(f"lessons whose action is unknown (the tick after a lost one), grouped apart and "
+              f"never undone: {unknown}")  # fmt: skip
     ticks = [lesson.tick for lesson in lessons if lesson is not None]
     if ticks:
         q1, q2, q3 = np.percentile(ticks, [25, 50, 75])
         print(f"the first lesson's tick: median {q2:.0f} [{q1:.0f}, {q3:.0f}] ({len(ticks)} runs "
               f"of {args.runs} had one)")  # fmt: skip
     names = ACTION_NAMES
-    by_action: dict[str, list[int]] = {n: [] for n in (*names, f"none by {steps}")}
+    by_action: dict[str, list[int]] = {n: [] for n in (*names, UNKNOWN, f"none by {steps}")}
     by_place: dict[str, list[int]] = {k: [] for k in EXIT_KINDS}
     by_when: dict[str, list[int]] = {f"by {early}": [], f"after {early}": [], "never": []}
     by_both: dict[str, list[int]] = {}
@@ -404,18 +462,18 @@ def main(argv: list[str] | None = None) -> int:
             by_action[f"none by {steps}"].append(i)
             by_when["never"].append(i)
             continue
-        by_action[names[lesson.action]].append(i)
+        by_action[action_name(lesson.action)].append(i)
         by_place[lesson.led_to].append(i)
         by_when[f"by {early}" if lesson.tick <= early else f"after {early}"].append(i)
         if lesson.tick <= early:
-            kind = "turn" if lesson.action in (2, 3) else names[lesson.action]
+            kind = "turn" if lesson.action in (2, 3) else action_name(lesson.action)
             key = f"{kind} -> {lesson.led_to.split(' (')[0]}"
             by_both.setdefault(key, []).append(i)
     for title, groups in (
         ("the first lesson's action", by_action),
         ("where it led", by_place),
         ("when it came", by_when),
-        (f"the lessons by {early}: the action (turns together) -> where it led",
+        (f"the first lessons by {early}: the action (turns together) -> where it led",
          dict(sorted(by_both.items()))),
     ):  # fmt: skip
         print("\n".join(group_lines(title, groups, diffs, ref_goals, early, steps)))
@@ -423,8 +481,8 @@ def main(argv: list[str] | None = None) -> int:
         print("\n".join(purity_lines(ref_route, args.shuffles, args.seed)))
     if args.by_exit:
         print("\n".join(by_exit_lines(specs, ref, alt, args.condition, early, steps)))
-    print(f"\nP(. | 81) right after the first lesson ({', '.join(names)}), median, on the "
-          "first, by its action:")  # fmt: skip
+    print(f"\nP(. | base state 81) right after the first lesson ({', '.join(names)}), median, "
+          "on the first, by its action:")  # fmt: skip
     for a, name in enumerate(names):
         ps = [lesson.p_81 for lesson in lessons if lesson is not None and lesson.action == a]
         if ps:
