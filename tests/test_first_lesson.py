@@ -59,18 +59,28 @@ def test_until_its_first_lesson_a_run_is_the_same_run_under_both_and_then_81_dif
     assert any(not np.array_equal(a, b) for a, b in ends_81)
 
 
-class Snapshot81(first_lesson.ExitDeafHooks):
-    """Also keep, before every tick, each robot's weights; at a goal, note whether the goal
-    changed the rows of 81 and of the states parted from it, and its exit's kind."""
+class WeightsBefore:
+    """Hooks mixin: keep each robot's weights as they were before every tick (so a goal's
+    change to them can be read in ``after_goal``)."""
+
+    agents: list
+
+    def start(self, agents):  # type: ignore[no-untyped-def]
+        super().start(agents)  # type: ignore[misc]
+        self.before = [np.array(a.weights) for a in agents]
+
+    def before_tick(self, k: int) -> None:
+        super().before_tick(k)  # type: ignore[misc]
+        self.before = [np.array(a.weights) for a in self.agents]
+
+
+class Snapshot81(WeightsBefore, first_lesson.ExitDeafHooks):
+    """At a goal, note whether it changed the rows of 81 and of the states parted from it,
+    and its exit's kind."""
 
     def start(self, agents):  # type: ignore[no-untyped-def]
         super().start(agents)
-        self.before = [np.array(a.weights) for a in agents]
         self.seen: list[tuple[int, bool]] = []  # (exit action or -2 for none, rows changed)
-
-    def before_tick(self, k: int) -> None:
-        super().before_tick(k)
-        self.before = [np.array(a.weights) for a in self.agents]
 
     def after_goal(self, robot: int, k: int) -> None:
         super().after_goal(robot, k)
@@ -166,20 +176,18 @@ def test_the_permutation_test_tells_separated_lessons_from_mixed_ones() -> None:
         assert p > 0.5
 
 
-class CreditAtGoal(first_lesson.LessonHooks):
-    """Also keep each robot's weights before every tick, and at each goal the learner state
-    and action of the largest credit the goal gave a rule of 81 or a state parted from it."""
+class CreditAtGoal(WeightsBefore, first_lesson.LessonHooks):
+    """At each goal, the learner state and action of the largest credit the goal gave a rule
+    of 81 or a state parted from it."""
 
     def start(self, agents):  # type: ignore[no-untyped-def]
         super().start(agents)
-        self.before = [np.array(a.weights) for a in agents]
         self.top: list[list[tuple[int, int] | None]] = [[] for _ in agents]
         self.last_in_81 = [-1] * len(agents)  # the learner state of the last tick in 81
         self.moved = 0  # lessons noted in a state parted on the step that left 81
 
     def before_tick(self, k: int) -> None:
         super().before_tick(k)
-        self.before = [np.array(a.weights) for a in self.agents]
         for i, agent in enumerate(self.agents):
             if agent._cur_base < 0:
                 self.last_in_81[i] = -1

@@ -97,12 +97,12 @@ class Lesson:
     """Where that action led (:data:`route_decided.EXIT_KINDS`)."""
     p_81: tuple[float, ...]
     """Eq. 1's P(. | 81) right after that goal's credit (in base state 81)."""
-    state: int = NOTHING_NEAR_DARK
-    """The learner state of that last tick: 81, or a state parted from it (partition)."""
 
 
 EXIT_GROUPS = {"forward": frozenset({0}), "a turn": frozenset({2, 3}), "a reverse": frozenset({1})}
-"""The lessons of ``--by-exit``: the action(s) by which a goal's episode left state 81 last."""
+"""The kinds of lesson (``--by-exit``, and the purity test): the action(s) by which a goal's
+episode left state 81 last."""
+GOALS_81 = parse_condition("81:goals")
 
 
 class LessonHooks(RouteHooks):
@@ -177,8 +177,8 @@ class ExitDeafHooks(LessonHooks):
             if reward <= 0 or left is None or left[0] not in self.actions:
                 credit(reward)
                 return
-            # base 81 and every state parted from it
-            rows = [s for s in range(part.n_states) if part.parent[s] == NOTHING_NEAR_DARK]
+            # base 81 and every state parted from it, as credit_ablation's '81:goals' has them
+            rows = GOALS_81.deaf_rows(reward, part.parent[: part.n_states])
             kept = ps._w[rows].copy()
             credit(reward)
             ps._w[rows] = kept
@@ -196,10 +196,10 @@ def run_exit_deaf(
     return results, hooks
 
 
-def first_lesson(route: LessonHooks, robot: int) -> Lesson | None:
-    for g, state in zip(route.records[robot].goals, route.exit_states[robot], strict=True):
+def first_lesson(route: RouteHooks, robot: int) -> Lesson | None:
+    for g in route.records[robot].goals:
         if g.exit_81 is not None:
-            return Lesson(g.tick, g.exit_81[0], exit_kind(g.exit_81[1]), tuple(g.p_route), state)
+            return Lesson(g.tick, g.exit_81[0], exit_kind(g.exit_81[1]), tuple(g.p_route))
     return None
 
 
@@ -230,16 +230,14 @@ def mean_ci(xs: Sequence[float]) -> str:
     return f"{a.mean():+.2f} +- {float(ci_half_width(a)):.2f}"
 
 
-KINDS = ("forward", "a turn", "a reverse")
+KINDS = tuple(EXIT_GROUPS)
 UNKNOWN = "unknown (a lost tick)"
 """A lesson whose action is -1: the robot's last tick in 81 followed a lost tick."""
 
 
 def lesson_kind(action: int) -> int:
     """The index in :data:`KINDS` of a lesson's action (-1 for an unknown action)."""
-    if action < 0:
-        return -1
-    return 0 if action == 0 else 2 if action == 1 else 1
+    return next((j for j, group in enumerate(EXIT_GROUPS.values()) if action in group), -1)
 
 
 def action_name(action: int) -> str:
