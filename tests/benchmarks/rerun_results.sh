@@ -484,3 +484,29 @@ if [[ -z $only || section_19 == *$only* ]]; then
                 > $out || exit 1
         done)
 fi
+
+if [[ -z $only || section_20 == *$only* ]]; then
+    # section 20, under today's defaults: where state 81's lessons are taken and the history
+    # behind them (history_81.py: PS and partition on seeds 5 and 6 in the default room, seed
+    # 3 in family-006 and family-020), and where a state's rules lead from each of its stays
+    # under Random Search, in every shipped room and the family (state_aliasing.py; about 45
+    # minutes in all)
+    echo "== $R/history_81/, $R/state_aliasing/" >&2
+    mkdir -p $R/history_81 $R/state_aliasing
+    (cd tests/benchmarks && H="../../.venv/bin/python history_81.py --runs 160" &&
+        F=../../$R/room_family_place_12/rooms &&
+        for method in profit_sharing partition; do
+            for seed in 5 6; do
+                $H --seed $seed --method $method \
+                    > ../../$R/history_81/default_${method}_seed_$seed.txt || exit 1
+            done
+            for N in 006 020; do
+                $H --seed 3 --method $method --arena $F/family-$N.toml \
+                    > ../../$R/history_81/family-${N}_${method}_seed_3.txt || exit 1
+            done
+        done
+        for room in default aliased open $F/family-*.toml; do
+            ../../.venv/bin/python state_aliasing.py --arena $room \
+                > ../../$R/state_aliasing/$(basename $room .toml).txt || exit 1
+        done)
+fi
