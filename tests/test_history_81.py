@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "benchmarks"))
@@ -29,10 +30,17 @@ def _run(method: str, sets: dict[str, str], runs: int = 4, steps: int = 4000):  
     return history_81.run(specs)
 
 
-def test_each_lesson_is_read_at_the_pose_of_its_last_tick_in_81_with_the_learners_history() -> None:
+@pytest.mark.parametrize("lost", [False, True], ids=["every tick", "with lost ticks"])
+def test_each_lesson_is_read_at_the_pose_of_its_last_tick_in_81_with_the_learners_history(
+    lost: bool,
+) -> None:
     # without noise the readings at a pose are the model's: a pose read one tick late (after
-    # the action that left 81) would encode to another state
-    hooks = _run("profit_sharing", {"sim.noise": "false"})
+    # the action that left 81, or on a lost tick after it) would encode to another state.
+    # A reading check that flags every 1 % fall of a light reading loses many ticks.
+    sets = {"sim.noise": "false"}
+    if lost:
+        sets["serial.reread_light_fall"] = "0.01"
+    hooks = _run("profit_sharing", sets)
     through_81 = sum(g.exit_81 is not None for r in hooks.records for g in r.goals)
     assert through_81 > 0 and len(hooks.lessons) == through_81
     assert hooks.mismatches == 0
@@ -47,7 +55,9 @@ def test_each_lesson_is_read_at_the_pose_of_its_last_tick_in_81_with_the_learner
         assert len(h) <= history_81.HISTORY_MAX
         assert not h or h[0] != Y_81
         assert all(a != b for a, b in itertools.pairwise(h))
-        assert lesson.state == 81 and 0 <= lesson.kind < 3
+        assert lesson.state == 81 and (0 <= lesson.kind < 3 or lost)
+    if lost:
+        assert any(lesson.kind < 0 for lesson in hooks.lessons)  # an exit after a lost tick
     assert any(len(le.history) == history_81.HISTORY_MAX for le in hooks.lessons)
 
 
@@ -88,9 +98,9 @@ def test_the_purity_test_tells_a_key_that_separates_the_kinds_from_one_that_does
     # a key that is the run: its kinds are the run's own mix, as every deal keeps
     seen, n, groups, dealt, p = history_81.purity_test(lessons, lambda le: le.run, 200, rng)
     assert math.isclose(seen, 0.5) and math.isclose(dealt, 0.5) and p == 1.0
-    # no lesson has a key: nothing to compare
-    seen, n, _, _, _ = history_81.purity_test(lessons, lambda le: None, 5, rng)
-    assert n == 0 and math.isnan(seen)
+    # no lesson has a key: nothing to compare, p too
+    seen, n, _, dealt, p = history_81.purity_test(lessons, lambda le: None, 5, rng)
+    assert n == 0 and math.isnan(seen) and math.isnan(dealt) and math.isnan(p)
 
 
 def test_the_history_key_is_the_last_c_states_and_none_when_shorter() -> None:

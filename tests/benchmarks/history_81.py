@@ -21,7 +21,9 @@ on the experiment's loop and seeds, from the runs as they are (nothing is undone
   against the same share with the kinds dealt at random among each run's lessons of one
   :data:`BLOCK_TICKS` stretch (so a run's mix of kinds and its drift over the run are kept,
   and only the link between the key and the kind is broken): the share of the deals at or
-  above it is the permutation test's p.  The place is the ceiling: a key that only the pose gives;
+  above it is the permutation test's p.  Only a key's share against its own deals says
+  anything (a key of smaller groups has a higher share by chance alone).  The place is a key
+  that only the simulator's pose gives, which the learner never sees;
 * Eq. 3's view: of the pairs of one run's lessons (both with a c = 3 history), the share
   whose histories lie nearer than the vigilance p (Table 2's 3), which a parted state would
   take together, for pairs of one kind and of two kinds, and for pairs at one place and at
@@ -128,18 +130,25 @@ class Trails:
     at which the readings of the learner's last step were taken.
 
     :meth:`see` is called from every ``before_tick`` (before any robot steps): the learner's
-    current base state is then where the robot acted on the tick before, read at the pose
-    the previous call noted."""
+    current base state is then the one of its last step, whose readings were taken at the
+    pose of the last call on which the robot went on to step (a lost tick, or a goal, is a
+    call on which it did not: the learner's step count tells)."""
 
     def __init__(self, n: int) -> None:
         self._hist: list[deque[tuple[int, ...]]] = [deque(maxlen=HISTORY_MAX) for _ in range(n)]
         self._last_base = [-1] * n
         self._last_y: list[tuple[int, ...]] = [()] * n
         self._pose: list[Pose] = [(0.0, 0.0, 0.0)] * n
+        """The pose of each robot's last step's readings."""
+        self._pending: list[tuple[Pose, int]] = [((0.0, 0.0, 0.0), 0)] * n
+        """The pose of the last call, and the learner's step count then."""
 
     def see(self, robot: int, agent: Any, engine: Any) -> tuple[bool, Trail, Pose]:
         """Whether the learner's last step arrived in a new base state (or started an
         episode), the history behind that state, and the pose of that step's readings."""
+        pending, steps = self._pending[robot]
+        if agent._steps > steps:
+            self._pose[robot] = pending  # the robot stepped on the last call's readings
         base = agent._cur_base
         hist = self._hist[robot]
         arrived = False
@@ -149,12 +158,11 @@ class Trails:
             arrived = base != self._last_base[robot]
             if arrived and self._last_base[robot] >= 0:
                 hist.appendleft(self._last_y[robot])
-        pose = self._pose[robot]
         self._last_base[robot] = base
         self._last_y[robot] = agent._cur_y
-        self._pose[robot] = (float(engine.x[robot]), float(engine.y[robot]),
-                             float(engine.theta[robot]))  # fmt: skip
-        return arrived, tuple(hist), pose
+        self._pending[robot] = ((float(engine.x[robot]), float(engine.y[robot]),
+                                 float(engine.theta[robot])), agent._steps)  # fmt: skip
+        return arrived, tuple(hist), self._pose[robot]
 
 
 class PlaceHooks(LessonHooks):
@@ -215,9 +223,9 @@ class PlaceHooks(LessonHooks):
 
     def finish(self) -> None:
         # a parting on the run's last step has no before_tick after it
+        self._k += 1
         for i, agent in enumerate(self.agents):
             if agent.n_states > self._n_states[i] and agent.parent[-1] == NOTHING_NEAR_DARK:
-                self._k = self._k + 1
                 self._note_parting(i, agent, self._state_81[i])
         super().finish()
 
@@ -263,50 +271,65 @@ def history_key(c: int) -> Key:
     return key
 
 
-def purity(groups: np.ndarray, kinds: np.ndarray) -> tuple[float, int]:
-    """The share of the lessons that are of their group's most common kind, over the groups
-    with two lessons or more, and how many lessons that is (``groups`` -1: in none)."""
+def purity(groups: np.ndarray, labels: np.ndarray) -> tuple[float, int]:
+    """The share of the items whose label (a small non-negative int) is their group's most
+    common, over the groups with two items or more, and how many items that is (``groups``
+    -1: in no group; nan and 0 if no group has two)."""
     keep = groups >= 0
-    g, k = groups[keep], kinds[keep]
+    g, lab = groups[keep], labels[keep]
     if not len(g):
         return float("nan"), 0
-    counts = np.zeros((int(g.max()) + 1, len(KINDS)), dtype=np.int64)
-    np.add.at(counts, (g, k), 1)
+    width = int(lab.max()) + 1
+    counts = np.bincount(g * width + lab, minlength=(int(g.max()) + 1) * width)
+    counts = counts.reshape(-1, width)
     sizes = counts.sum(axis=1)
     big = sizes >= 2
     total = int(sizes[big].sum())
     return (float(counts[big].max(axis=1).sum()) / total if total else float("nan")), total
 
 
-def deal_blocks(lessons: Sequence[Lesson]) -> list[np.ndarray]:
-    """The index sets among which :func:`purity_test` deals the kinds: one run's lessons of
-    one :data:`BLOCK_TICKS` stretch."""
-    blocks: dict[tuple[int, int], list[int]] = {}
-    for j, lesson in enumerate(lessons):
-        blocks.setdefault((lesson.run, lesson.tick // BLOCK_TICKS), []).append(j)
-    return [np.array(b) for b in blocks.values() if len(b) >= 2]
+def deal_test(
+    groups: np.ndarray, labels: np.ndarray, blocks: np.ndarray, shuffles: int,
+    rng: np.random.Generator,
+) -> tuple[float, int, int, float, float]:  # fmt: skip
+    """:func:`purity` of ``labels`` by ``groups``, the items counted, the groups of two or
+    more, and against ``shuffles`` deals of the labels at random among the keyed items of one
+    block (``blocks``: an id per item), the deals' mean and the one-sided p (the share of
+    deals at or above, counting the items' own).  All nan if no group has two items."""
+    seen, n = purity(groups, labels)
+    if not n:
+        return float("nan"), 0, 0, float("nan"), float("nan")
+    keyed = np.flatnonzero(groups >= 0)
+    in_block = blocks[keyed]
+    # a deal within blocks in one step: the keyed items sorted by block, against the same
+    # sorted by block and then at random
+    slots = keyed[np.argsort(in_block, kind="stable")]
+    dealt = np.empty(shuffles)
+    for j in range(shuffles):
+        drawn = keyed[np.lexsort((rng.random(len(keyed)), in_block))]
+        mixed = labels.copy()
+        mixed[slots] = labels[drawn]
+        dealt[j] = purity(groups, mixed)[0]
+    p = (1 + int((dealt >= seen - 1e-12).sum())) / (1 + shuffles)
+    return seen, n, int((np.bincount(groups[keyed]) >= 2).sum()), float(dealt.mean()), p
+
+
+def group_ids(items: Sequence[Any], key: Callable[[Any], Any]) -> np.ndarray:
+    """An int per item for its ``key`` (-1 where the key is None)."""
+    ids: dict[Any, int] = {}
+    return np.array([-1 if (v := key(it)) is None else ids.setdefault(v, len(ids))
+                     for it in items], dtype=np.int64)  # fmt: skip
 
 
 def purity_test(
     lessons: Sequence[Lesson], key: Key, shuffles: int, rng: np.random.Generator
 ) -> tuple[float, int, int, float, float]:
-    """For the lessons' groups by ``key``: purity, the lessons counted, the groups with two or
-    more, the deals' mean purity, and the one-sided p (counting the runs' own)."""
-    ids: dict[Any, int] = {}
-    groups = np.array([-1 if (v := key(le)) is None else ids.setdefault(v, len(ids))
-                       for le in lessons], dtype=np.int64)  # fmt: skip
+    """:func:`deal_test` of the lessons' kinds by ``key``, dealt within each run's
+    :data:`BLOCK_TICKS` stretches."""
+    groups = group_ids(lessons, key)
     kinds = np.array([le.kind for le in lessons], dtype=np.int64)
-    seen, n = purity(groups, kinds)
-    sizes = np.bincount(groups[groups >= 0]) if (groups >= 0).any() else np.zeros(0)
-    blocks = deal_blocks(lessons)
-    dealt = []
-    for _ in range(shuffles):
-        mixed = kinds.copy()
-        for b in blocks:
-            mixed[b] = rng.permutation(kinds[b])
-        dealt.append(purity(groups, mixed)[0])
-    p = (1 + sum(d >= seen - 1e-12 for d in dealt)) / (1 + shuffles)
-    return seen, n, int((sizes >= 2).sum()), statistics.mean(dealt), p
+    blocks = np.array([le.run * 1_000_000 + le.tick // BLOCK_TICKS for le in lessons])
+    return deal_test(groups, kinds, blocks, shuffles, rng)
 
 
 def flat(history: Trail, c: int) -> tuple[float, ...] | None:
@@ -327,7 +350,8 @@ def pair_lines(lessons: Sequence[Lesson], c: int, vigilance: float, place: Key) 
             cell[0] += close
             cell[1] += 1
     lines = [f"\nEq. 3's view: pairs of one run's lessons with a c = {c} history, the share "
-             f"nearer than p = {vigilance:g} (a parted state would take both)"]  # fmt: skip
+             f"nearer than p = {vigilance:g} (a parted state whose pattern is one of the two "
+             f"would take in the other)"]  # fmt: skip
     for same_kind in (True, False):
         for same_place in (True, False):
             near, total = cells.get((same_kind, same_place), [0, 0])

@@ -489,9 +489,10 @@ if [[ -z $only || section_20 == *$only* ]]; then
     # section 20, under today's defaults: where state 81's lessons are taken and the history
     # behind them (history_81.py: PS and partition on seeds 5 and 6 in the default room, seed
     # 3 in family-006 and family-020), and where a state's rules lead from each of its stays
-    # under Random Search, in every shipped room and the family (state_aliasing.py; about 45
-    # minutes in all)
-    echo "== $R/history_81/, $R/state_aliasing/" >&2
+    # under Random Search, in every shipped room and the family (state_aliasing.py); and
+    # section 19.2's reading by intervention in the other 13 family rooms (first_lesson.py
+    # --by-exit, seed 3; about two hours in all)
+    echo "== $R/history_81/, $R/state_aliasing/, $R/first_lesson/ (13 family rooms)" >&2
     mkdir -p $R/history_81 $R/state_aliasing
     (cd tests/benchmarks && H="../../.venv/bin/python history_81.py --runs 160" &&
         F=../../$R/room_family_place_12/rooms &&
@@ -508,5 +509,10 @@ if [[ -z $only || section_20 == *$only* ]]; then
         for room in default aliased open $F/family-*.toml; do
             ../../.venv/bin/python state_aliasing.py --arena $room \
                 > ../../$R/state_aliasing/$(basename $room .toml).txt || exit 1
+        done
+        for N in 001 003 004 008 009 010 012 015 016 017 018 019 021; do
+            ../../.venv/bin/python first_lesson.py --runs 160 --seed 3 --by-exit \
+                --arena $F/family-$N.toml > ../../$R/first_lesson/by_exit_family-${N}_seed_3.txt \
+                || exit 1
         done)
 fi
