@@ -514,5 +514,8 @@ if [[ -z $only || section_20 == *$only* ]]; then
             ../../.venv/bin/python first_lesson.py --runs 160 --seed 3 --by-exit \
                 --arena $F/family-$N.toml > ../../$R/first_lesson/by_exit_family-${N}_seed_3.txt \
                 || exit 1
-        done)
+        done
+        ../../.venv/bin/python by_exit_table.py ../../$R/first_lesson/by_exit_family-*_seed_3.txt \
+            --route-light ../../$R/route_light/route_light.txt \
+            > ../../$R/first_lesson/by_exit_family_table.txt)
 fi
