@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
+import math
 import re
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "benchmarks"))
@@ -136,26 +136,29 @@ def test_the_command_prints_its_groups_and_the_pairing_check() -> None:
 
 
 def test_the_purity_of_lessons_by_state_and_the_random_deals_that_keep_the_kinds() -> None:
-    # run 1: state 81 got two forward lessons and a turn, a parted state 200 two reverses
-    run_1 = [(81, 0, 100), (81, 0, 2500), (81, 1, 2600), (200, 2, 3000), (200, 2, 3100)]
-    run_2 = [(81, 1, 500)]  # one lesson only: no state with two, it does not count
-    seen, n = first_lesson.purity([run_1, run_2])
+    # run 1: state 81 got two forward lessons and a turn, a parted state 200 two reverses;
+    # run 2: one lesson only, in no state with two, so it does not count
+    runs = [[(81, 0, 100), (81, 0, 2500), (81, 1, 2600), (200, 2, 3000), (200, 2, 3100)],
+            [(81, 1, 500)]]  # fmt: skip
+    seen, n, _ = first_lesson.purity_test(runs, 5, 0)
     assert n == 5 and seen == (2 + 2) / 5
-    assert first_lesson.purity([[(81, 0, 1), (82, 1, 2)]]) == (pytest.approx(float("nan"),
-                                                                nan_ok=True), 0)  # fmt: skip
+    # a learner state is one run's own: 81 of run 2 is not 81 of run 1
+    seen, n, tests = first_lesson.purity_test([[(81, 0, 1)], [(81, 1, 2)]], 5, 0)
+    assert n == 0 and math.isnan(seen) and all(math.isnan(p) for _, _, p in tests)
+    groups = np.array([0, 0, 0, 1, 1, -1])
+    kinds = np.array([0, 0, 1, 2, 2, 1])
+    assert first_lesson.purity(groups, kinds) == (0.8, 5)
+    # deals within blocks: block 0 holds one lesson, which keeps its kind; the others are
+    # dealt among themselves only, and the unkeyed one (-1) is never dealt
     rng = np.random.default_rng(0)
-    for block in (None, 2000):
-        dealt = first_lesson.deal(run_1, rng, block)
-        assert [(s, t) for s, _, t in dealt] == [(s, t) for s, _, t in run_1]
-        assert sorted(k for _, k, _ in dealt) == sorted(k for _, k, _ in run_1)
-    # within 2000-tick blocks the first lesson (block 0) keeps its kind, and so do the
-    # kinds of block 1 (ticks 2500-3100: forward, a turn, a reverse, a reverse) as a multiset
-    for _ in range(20):
-        dealt = first_lesson.deal(run_1, rng, 2000)
-        assert dealt[0][1] == 0
-        assert sorted(k for _, k, _ in dealt[1:]) == [0, 1, 2, 2]
-    # and the kinds are really dealt: over the run, some deal moves the first lesson's kind
-    assert any(first_lesson.deal(run_1, rng, None)[0][1] != 0 for _ in range(50))
+    blocks = np.array([0, 1, 1, 1, 1, 1])
+    moved = False
+    for _ in range(30):
+        mixed = first_lesson.deal_once(groups, kinds, blocks, rng)
+        assert mixed[0] == 0 and mixed[5] == 1
+        assert sorted(mixed[1:5].tolist()) == [0, 1, 2, 2]
+        moved |= mixed[1:5].tolist() != kinds[1:5].tolist()
+    assert moved  # the kinds are really dealt
 
 
 def test_the_permutation_test_tells_separated_lessons_from_mixed_ones() -> None:

@@ -45,7 +45,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -256,43 +256,78 @@ def run_lessons(route: LessonHooks, robot: int) -> list[tuple[int, int, int]]:
             if g.exit_81 is not None and g.exit_81[0] >= 0]  # fmt: skip
 
 
-def deal(lessons: Sequence[tuple[int, int, int]], rng: np.random.Generator,
-         block: int | None) -> list[tuple[int, int, int]]:  # fmt: skip
-    """The lessons with their kinds dealt at random among them, as many of each kind; with
-    ``block``, only among the lessons of one ``block``-tick stretch of the run (so a drift of
-    the kinds over the run, which later-parted states would see, is kept)."""
-    groups: dict[int, list[int]] = {}
-    for j, (_, _, tick) in enumerate(lessons):
-        groups.setdefault(0 if block is None else tick // block, []).append(j)
-    kinds = [k for _, k, _ in lessons]
-    for members in groups.values():
-        mixed = [kinds[j] for j in members]
-        rng.shuffle(mixed)
-        for j, k in zip(members, mixed, strict=True):
-            kinds[j] = k
-    return [(s, k, t) for (s, _, t), k in zip(lessons, kinds, strict=True)]
+def trace_not_cleared(config: Config) -> str | None:
+    """Why a reading of which goal taught 81 what cannot be made under ``config`` (None: it
+    can): an earlier episode's trace would carry credit to 81 into a goal that never went
+    there, so which goal is whose lesson, and the pairing, would no longer hold."""
+    if not config.learner.reset_trace_on_goal and config.learner.trace_cut == "goal":
+        return ("the reading needs the trace cleared at a goal: learner.reset_trace_on_goal "
+                "is false and learner.trace_cut is 'goal'")  # fmt: skip
+    return None
 
 
-def purity(runs: Sequence[Sequence[tuple[int, int, int]]]) -> tuple[float, int]:
-    """The share of the lessons that are of their state's most common kind, over the states
-    (run by run) with two lessons or more, and how many lessons that is."""
-    top = total = 0
-    for lessons in runs:
-        by_state: dict[int, list[int]] = {}
-        for state, kind, _ in lessons:
-            by_state.setdefault(state, []).append(kind)
-        for kinds in by_state.values():
-            if len(kinds) >= 2:
-                top += max(kinds.count(k) for k in range(len(KINDS)))
-                total += len(kinds)
-    return (top / total if total else float("nan")), total
+def purity(groups: np.ndarray, labels: np.ndarray) -> tuple[float, int]:
+    """The share of the items whose label (a small non-negative int) is their group's most
+    common, over the groups with two items or more, and how many items that is (``groups``
+    -1: in no group; nan and 0 if no group has two)."""
+    keep = groups >= 0
+    g, lab = groups[keep], labels[keep]
+    if not len(g):
+        return float("nan"), 0
+    width = int(lab.max()) + 1
+    counts = np.bincount(g * width + lab, minlength=(int(g.max()) + 1) * width)
+    counts = counts.reshape(-1, width)
+    sizes = counts.sum(axis=1)
+    big = sizes >= 2
+    total = int(sizes[big].sum())
+    return (float(counts[big].max(axis=1).sum()) / total if total else float("nan")), total
+
+
+def deal_once(groups: np.ndarray, labels: np.ndarray, blocks: np.ndarray,
+              rng: np.random.Generator) -> np.ndarray:  # fmt: skip
+    """``labels`` dealt at random among the keyed items (``groups`` >= 0) of one block
+    (``blocks``: an id per item), as many of each; the unkeyed items keep theirs."""
+    keyed = np.flatnonzero(groups >= 0)
+    in_block = blocks[keyed]
+    # in one step: the keyed items sorted by block, against the same sorted by block and
+    # then at random
+    slots = keyed[np.argsort(in_block, kind="stable")]
+    drawn = keyed[np.lexsort((rng.random(len(keyed)), in_block))]
+    mixed = labels.copy()
+    mixed[slots] = labels[drawn]
+    return mixed
+
+
+def deal_test(
+    groups: np.ndarray, labels: np.ndarray, blocks: np.ndarray, shuffles: int,
+    rng: np.random.Generator,
+) -> tuple[float, int, int, float, float]:  # fmt: skip
+    """:func:`purity` of ``labels`` by ``groups``, the items counted, the groups of two or
+    more, and against ``shuffles`` :func:`deal_once` deals, the deals' mean and the one-sided
+    p (the share of deals at or above, counting the items' own).  All nan if no group has
+    two items."""
+    seen, n = purity(groups, labels)
+    if not n:
+        return float("nan"), 0, 0, float("nan"), float("nan")
+    dealt = np.array([purity(groups, deal_once(groups, labels, blocks, rng))[0]
+                      for _ in range(shuffles)])  # fmt: skip
+    p = (1 + int((dealt >= seen - 1e-12).sum())) / (1 + shuffles)
+    keyed = groups[groups >= 0]
+    return seen, n, int((np.bincount(keyed) >= 2).sum()), float(dealt.mean()), p
+
+
+def group_ids(items: Sequence[Any], key: Callable[[Any], Any]) -> np.ndarray:
+    """An int per item for its ``key`` (-1 where the key is None)."""
+    ids: dict[Any, int] = {}
+    return np.array([-1 if (v := key(it)) is None else ids.setdefault(v, len(ids))
+                     for it in items], dtype=np.int64)  # fmt: skip
 
 
 def purity_lines(route: LessonHooks, shuffles: int, seed: int) -> list[str]:
     """Whether the learner states of 81 separate the kinds of lesson: :func:`purity` against
     the run's lessons dealt to its states at random, as many to each (a permutation test)."""
     runs = [run_lessons(route, i) for i in range(len(route.records))]
-    seen, n = purity(runs)
+    seen, n, tests = purity_test(runs, shuffles, seed)
     states = [len({s for s, _, _ in lessons}) for lessons in runs if lessons]
     parted = sum(s != NOTHING_NEAR_DARK for lessons in runs for s, _, _ in lessons)
     lessons_all = sum(len(lessons) for lessons in runs)
@@ -305,7 +340,7 @@ def purity_lines(route: LessonHooks, shuffles: int, seed: int) -> list[str]:
         return lines
     lines.append(f"  the share of a state's lessons of its most common kind, over the {n} lessons "
                  f"in states with 2 or more: {seen:.3f}")  # fmt: skip
-    for label, mean, p in purity_test(runs, shuffles, seed)[2]:
+    for label, mean, p in tests:
         lines.append(f"  the kinds dealt at random {label} ({shuffles} times): mean "
                      f"{mean:.3f}; p = {p:.3f}")  # fmt: skip
     return lines
@@ -314,20 +349,25 @@ def purity_lines(route: LessonHooks, shuffles: int, seed: int) -> list[str]:
 def purity_test(
     runs: Sequence[Sequence[tuple[int, int, int]]], shuffles: int, seed: int
 ) -> tuple[float, int, list[tuple[str, float, float]]]:
-    """:func:`purity` of ``runs``, and for each way of dealing the kinds at random (over the
-    run; within :data:`BLOCK_TICKS` stretches) the deals' mean purity and the one-sided p, the
-    share of deals at or above it (counting the runs' own, so p >= 1 / (1 + shuffles))."""
-    seen, n = purity(runs)
+    """:func:`purity` of the runs' lessons by their learner state (one run's own), and for
+    each way of dealing the kinds at random (among a run's lessons; among those of one
+    :data:`BLOCK_TICKS` stretch of it, :func:`deal_test`) the deals' mean purity and the
+    one-sided p (so p >= 1 / (1 + shuffles))."""
+    flat = [(i, state, kind, tick) for i, lessons in enumerate(runs)
+            for state, kind, tick in lessons]  # fmt: skip
+    groups = group_ids(flat, lambda le: (le[0], le[1]))
+    kinds = np.array([le[2] for le in flat], dtype=np.int64)
+    seen, n = purity(groups, kinds)
     rng = np.random.default_rng(seed)
     out = []
     for label, block in (
         ("over the run", None),
         (f"within {BLOCK_TICKS}-tick blocks", BLOCK_TICKS),
     ):
-        dealt = [purity([deal(lessons, rng, block) for lessons in runs])[0]
-                 for _ in range(shuffles)]  # fmt: skip
-        p = (1 + sum(d >= seen - 1e-12 for d in dealt)) / (1 + shuffles)
-        out.append((label, statistics.mean(dealt), p))
+        blocks = np.array([i * 1_000_000 + (0 if block is None else tick // block)
+                           for i, _, _, tick in flat], dtype=np.int64)  # fmt: skip
+        _, _, _, mean, p = deal_test(groups, kinds, blocks, shuffles, rng)
+        out.append((label, mean, p))
     return seen, n, out
 
 
@@ -404,11 +444,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--condition: give a deaf condition, not 'none' (the first is 'none')")
     sets = dict(s.split("=", 1) for s in args.set)
     config = with_overrides(Config(), {"sim.arena": args.arena, **sets})
-    if not config.learner.reset_trace_on_goal and config.learner.trace_cut == "goal":
-        # an earlier episode's trace would carry credit to 81 into a goal that never went
-        # there: the pairing, and which goal is whose lesson, would no longer hold
-        parser.error("the reading needs the trace cleared at a goal: learner.reset_trace_on_goal "
-                     "is false and learner.trace_cut is 'goal'")  # fmt: skip
+    if (why := trace_not_cleared(config)) is not None:
+        parser.error(why)
     specs = make_specs(ExperimentSpec(runs=args.runs, steps=args.steps, seed=args.seed,
                                       config=config, methods=(args.method,)))  # fmt: skip
     t0 = time.perf_counter()

@@ -49,9 +49,18 @@ from typing import Any
 
 import numpy as np
 from _machine import cpu_model
-from first_lesson import BLOCK_TICKS, KINDS, LessonHooks, lesson_kind
+from first_lesson import (
+    BLOCK_TICKS,
+    KINDS,
+    LessonHooks,
+    deal_test,
+    group_ids,
+    lesson_kind,
+    trace_not_cleared,
+)
 from route_decided import EXIT_KINDS, NOTHING_NEAR_DARK, exit_kind
 
+from khepera_rt.client import ACTION_NAMES
 from khepera_rt.config import Config, with_overrides
 from khepera_rt.experiment import batched
 from khepera_rt.experiment.run import ExperimentSpec, make_specs
@@ -248,14 +257,22 @@ def run(specs: Sequence[Any]) -> PlaceHooks:
     return hooks
 
 
-Key = Callable[[Lesson], Any]
+Key = Callable[[Any], Any]
+"""A grouping of what has a ``pose`` and a ``history`` (a :class:`Lesson`, or
+``state_aliasing``'s stays): a hashable, or None for no group."""
+
+
+def room_origin(arena: Any) -> tuple[float, float]:
+    """The corner of the room's bounding box, from which the place squares count."""
+    points = arena.boundary.points
+    return min(x for x, _ in points), min(y for _, y in points)
 
 
 def place_key(origin: tuple[float, float], side: float, sectors: int) -> Key:
     """The square of ``side`` mm (from the room's corner ``origin``) and the heading sector."""
 
-    def key(lesson: Lesson) -> Any:
-        x, y, theta = lesson.pose
+    def key(item: Any) -> Any:
+        x, y, theta = item.pose
         sector = int((theta % (2 * math.pi)) / (2 * math.pi) * sectors) % sectors
         return (int((x - origin[0]) // side), int((y - origin[1]) // side), sector)
 
@@ -265,60 +282,10 @@ def place_key(origin: tuple[float, float], side: float, sectors: int) -> Key:
 def history_key(c: int) -> Key:
     """The history of the last ``c`` distinct states (None, no group, if shorter)."""
 
-    def key(lesson: Lesson) -> Any:
-        return lesson.history[:c] if len(lesson.history) >= c else None
+    def key(item: Any) -> Any:
+        return item.history[:c] if len(item.history) >= c else None
 
     return key
-
-
-def purity(groups: np.ndarray, labels: np.ndarray) -> tuple[float, int]:
-    """The share of the items whose label (a small non-negative int) is their group's most
-    common, over the groups with two items or more, and how many items that is (``groups``
-    -1: in no group; nan and 0 if no group has two)."""
-    keep = groups >= 0
-    g, lab = groups[keep], labels[keep]
-    if not len(g):
-        return float("nan"), 0
-    width = int(lab.max()) + 1
-    counts = np.bincount(g * width + lab, minlength=(int(g.max()) + 1) * width)
-    counts = counts.reshape(-1, width)
-    sizes = counts.sum(axis=1)
-    big = sizes >= 2
-    total = int(sizes[big].sum())
-    return (float(counts[big].max(axis=1).sum()) / total if total else float("nan")), total
-
-
-def deal_test(
-    groups: np.ndarray, labels: np.ndarray, blocks: np.ndarray, shuffles: int,
-    rng: np.random.Generator,
-) -> tuple[float, int, int, float, float]:  # fmt: skip
-    """:func:`purity` of ``labels`` by ``groups``, the items counted, the groups of two or
-    more, and against ``shuffles`` deals of the labels at random among the keyed items of one
-    block (``blocks``: an id per item), the deals' mean and the one-sided p (the share of
-    deals at or above, counting the items' own).  All nan if no group has two items."""
-    seen, n = purity(groups, labels)
-    if not n:
-        return float("nan"), 0, 0, float("nan"), float("nan")
-    keyed = np.flatnonzero(groups >= 0)
-    in_block = blocks[keyed]
-    # a deal within blocks in one step: the keyed items sorted by block, against the same
-    # sorted by block and then at random
-    slots = keyed[np.argsort(in_block, kind="stable")]
-    dealt = np.empty(shuffles)
-    for j in range(shuffles):
-        drawn = keyed[np.lexsort((rng.random(len(keyed)), in_block))]
-        mixed = labels.copy()
-        mixed[slots] = labels[drawn]
-        dealt[j] = purity(groups, mixed)[0]
-    p = (1 + int((dealt >= seen - 1e-12).sum())) / (1 + shuffles)
-    return seen, n, int((np.bincount(groups[keyed]) >= 2).sum()), float(dealt.mean()), p
-
-
-def group_ids(items: Sequence[Any], key: Callable[[Any], Any]) -> np.ndarray:
-    """An int per item for its ``key`` (-1 where the key is None)."""
-    ids: dict[Any, int] = {}
-    return np.array([-1 if (v := key(it)) is None else ids.setdefault(v, len(ids))
-                     for it in items], dtype=np.int64)  # fmt: skip
 
 
 def purity_test(
@@ -369,8 +336,6 @@ def parting_lines(partings: Sequence[Parting], runs: int) -> list[str]:
     table: dict[tuple[int, str, str], list[float]] = {}
     for p in partings:
         table.setdefault((p.action, p.recorded, p.now), []).append(p.distance)
-    from khepera_rt.client import ACTION_NAMES
-
     for (action, recorded, now), ds in sorted(table.items(), key=lambda kv: -len(kv[1])):
         lines.append(f"  {ACTION_NAMES[action]:>10} | {recorded:>23} | {now:>23} | "
                      f"{len(ds):4d} | {statistics.median(ds):.2f}")  # fmt: skip
@@ -397,9 +362,8 @@ def main(argv: list[str] | None = None) -> int:
     config = with_overrides(Config(), {"sim.arena": args.arena, **sets})
     if config.learner.history != "transitions":
         parser.error("the reading keeps the history as learner.history 'transitions' does")
-    if not config.learner.reset_trace_on_goal and config.learner.trace_cut == "goal":
-        parser.error("the reading needs the trace cleared at a goal: learner.reset_trace_on_goal "
-                     "is false and learner.trace_cut is 'goal'")  # fmt: skip
+    if (why := trace_not_cleared(config)) is not None:
+        parser.error(why)
     specs = make_specs(ExperimentSpec(runs=args.runs, steps=args.steps, seed=args.seed,
                                       config=config, methods=(args.method,)))  # fmt: skip
     t0 = time.perf_counter()
@@ -419,8 +383,7 @@ def main(argv: list[str] | None = None) -> int:
     short = sum(len(le.history) < c for le in lessons)
     print(f"lessons with fewer than c = {c} states behind them (no history, never parted or "
           f"classified): {short}")
-    bounds = hooks.engine.arena.boundary.points
-    origin = (min(x for x, _ in bounds), min(y for _, y in bounds))
+    origin = room_origin(hooks.engine.arena)
     keys: list[tuple[str, Key]] = [
         (f"the place: {side:g} mm squares x {n} headings", place_key(origin, side, n))
         for side, n in PLACES]

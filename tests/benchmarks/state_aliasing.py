@@ -41,20 +41,23 @@ from __future__ import annotations
 import argparse
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from _machine import cpu_model
+from first_lesson import deal_test, group_ids
 from history_81 import (
     HISTORY_MAX,
+    Key,
     Pose,
     Trail,
     Trails,
     _SeenEngine,
-    deal_test,
-    group_ids,
+    history_key,
+    place_key,
+    room_origin,
     seen_engine,
 )
 
@@ -173,22 +176,6 @@ def next_states(arena: Any, poses: np.ndarray, states: np.ndarray,
     return out
 
 
-Key = Callable[[Stay], Any]
-
-
-def place_key(origin: tuple[float, float], side: float, sectors: int) -> Key:
-    def key(stay: Stay) -> Any:
-        x, y, theta = stay.pose
-        sector = int((theta % (2 * math.pi)) / (2 * math.pi) * sectors) % sectors
-        return (int((x - origin[0]) // side), int((y - origin[1]) // side), sector)
-
-    return key
-
-
-def history_key(c: int) -> Key:
-    return lambda stay: stay.history[:c] if len(stay.history) >= c else None
-
-
 def time_key(stay: Stay) -> Any:
     """Time alone: the stay's run and :data:`TIME_TICKS` stretch (no place, no history)."""
     return (stay.run, stay.tick // TIME_TICKS)
@@ -279,8 +266,7 @@ def main(argv: list[str] | None = None) -> int:
                              for a in range(len(ACTION_NAMES))], axis=1)  # fmt: skip
     seconds = time.perf_counter() - t0
     c, p = config.learner.history_length, config.learner.vigilance
-    bounds = engine.arena.boundary.points
-    origin = (min(x for x, _ in bounds), min(y for _, y in bounds))
+    origin = room_origin(engine.arena)
     keys: list[tuple[str, Key]] = [(f"c={k}", history_key(k)) for k in HISTORIES]
     keys.append((f"place {PLACE[0]:g} mm x {PLACE[1]}", place_key(origin, *PLACE)))
     keys.append((f"time alone ({TIME_TICKS} ticks)", time_key))
